@@ -1,0 +1,1 @@
+"""hoflon_cli.data"""
