@@ -1,0 +1,180 @@
+"""Shared CLI plumbing: global state, output, progress, error handling.
+
+This is the only layer (with the other ``hoflon_cli.cli`` modules) that imports typer and rich.
+Commands are thin: parse options -> one library call -> print. Results go to stdout (JSON with
+``--json``), progress and chatter to stderr.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import click
+import typer
+from rich.console import Console
+
+from hoflon_cli.errors import HoflonError
+
+__all__ = [
+    "CliState",
+    "HoflonGroup",
+    "console",
+    "err_console",
+    "get_state",
+    "emit",
+    "progress",
+    "open_store",
+    "plant_spec",
+    "interactive",
+]
+
+console = Console(highlight=False, soft_wrap=True)
+err_console = Console(stderr=True, highlight=False, soft_wrap=True)
+
+
+@dataclass
+class CliState:
+    """Options of the top-level ``hoflon`` command, shared by every subcommand."""
+
+    store_path: Path
+    json: bool = False
+
+
+def get_state(ctx: typer.Context) -> CliState:
+    """The global state set by the top-level callback (defaults when a command runs alone)."""
+    root = ctx.find_root()
+    if isinstance(root.obj, CliState):
+        return root.obj
+    state = CliState(store_path=Path(os.environ.get("HOFLON_STORE", "artifacts")))
+    root.obj = state
+    return state
+
+
+def interactive() -> bool:
+    """True when progress bars make sense: stderr is a terminal and we are not under CI."""
+    return err_console.is_terminal and not os.environ.get("CI")
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, Path):
+        return str(obj)
+    if hasattr(obj, "item") and callable(obj.item):  # numpy scalars
+        obj = obj.item()
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
+
+
+def emit(ctx: typer.Context, data: Any, render: Callable[[], None] | None = None) -> None:
+    """Print a command's result: JSON on stdout with ``--json``, else ``render()`` (rich)."""
+    if get_state(ctx).json or render is None:
+        sys.stdout.write(json.dumps(_jsonable(data), indent=2, sort_keys=False) + "\n")
+        sys.stdout.flush()
+    else:
+        render()
+
+
+@contextmanager
+def progress(description: str, total: int | None) -> Iterator[Callable[..., None]]:
+    """A progress bar on stderr when interactive; otherwise a silent callback.
+
+    Yields ``advance(n=1, **fields)``; extra keyword fields (e.g. losses) are shown after the bar.
+    """
+    if not interactive():
+        yield lambda n=1, **fields: None
+        return
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeElapsedColumn,
+        TimeRemainingColumn,
+    )
+
+    with Progress(
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+        TextColumn("{task.fields[info]}"),
+        console=err_console,
+        transient=False,
+    ) as bar:
+        task = bar.add_task(description, total=total, info="")
+
+        def advance(n: int = 1, **fields: Any) -> None:
+            info = "  ".join(
+                f"{k}={v:.4g}" if isinstance(v, float) else f"{k}={v}" for k, v in fields.items()
+            )
+            bar.update(task, advance=n, info=info)
+
+        yield advance
+
+
+def open_store(ctx: typer.Context, *, create: bool = True) -> Any:
+    """The artifact store named by ``--store`` / ``$HOFLON_STORE``."""
+    from hoflon_cli.store import ArtifactStore
+
+    return ArtifactStore(get_state(ctx).store_path, create=create)
+
+
+def plant_spec(name: str) -> Any:
+    """Resolve ``--plant`` (short or long id) to its PlantSpec, or a one-line PlantError."""
+    from hoflon_cli.plants.registry import get_plant_spec
+
+    return get_plant_spec(name)
+
+
+def _one_line(err: BaseException) -> str:
+    text = str(err).strip().splitlines()
+    return text[0] if text else type(err).__name__
+
+
+class HoflonGroup(typer.core.TyperGroup):
+    """Click group that turns user-facing errors into one red line and a non-zero exit.
+
+    Doing this in the group (not only in ``main()``) means typer's ``CliRunner`` sees exactly
+    what a user sees.
+    """
+
+    def invoke(self, ctx: click.Context) -> Any:
+        try:
+            return super().invoke(ctx)
+        except (click.exceptions.Exit, click.exceptions.Abort, click.ClickException):
+            raise
+        except HoflonError as err:
+            err_console.print(f"[bold red]error:[/] {_one_line(err)}", markup=True)
+            raise click.exceptions.Exit(err.exit_code) from None
+        except PermissionError as err:
+            err_console.print(f"[bold red]error:[/] permission denied: {err.filename or err}")
+            raise click.exceptions.Exit(2) from None
+        except OSError as err:
+            where = f": {err.filename}" if getattr(err, "filename", None) else ""
+            err_console.print(f"[bold red]error:[/] {err.strerror or _one_line(err)}{where}")
+            raise click.exceptions.Exit(2) from None
+        except KeyboardInterrupt:
+            err_console.print("[bold red]interrupted[/]")
+            raise click.exceptions.Exit(130) from None
+        except Exception as err:  # noqa: BLE001 - last line of defence: no tracebacks for users
+            if os.environ.get("HOFLON_DEBUG"):
+                raise
+            err_console.print(
+                f"[bold red]internal error:[/] {type(err).__name__}: {_one_line(err)} "
+                "(set HOFLON_DEBUG=1 for a traceback)"
+            )
+            raise click.exceptions.Exit(1) from None
+

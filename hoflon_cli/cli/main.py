@@ -1,0 +1,99 @@
+"""The ``hoflon`` command line: the top-level app and how the subcommands are mounted.
+
+Each subcommand lives in its own module and is registered here. Heavy libraries (torch, xgboost,
+pandas) are imported inside the commands, never at module level, so ``hoflon --help`` is quick.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from pathlib import Path
+
+import click
+import typer
+
+from hoflon_cli import __version__
+from hoflon_cli.cli.common import CliState, HoflonGroup, err_console
+
+__all__ = ["app", "main"]
+
+app = typer.Typer(
+    name="hoflon",
+    cls=HoflonGroup,
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    rich_markup_mode="rich",
+    help=(
+        "HOFLON: learn a controller from historical start-up / grade-change logs.\n\n"
+        "Offline: generate-data -> train-critic, train-aae (and train-iql). "
+        "Online: control -> report. Every step reads and writes a versioned artifact store."
+    ),
+    epilog="Example: hoflon generate-data --plant paper --runs 100",
+)
+
+
+def _version(value: bool) -> None:
+    if value:
+        typer.echo(f"hoflon {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def root(
+    ctx: typer.Context,
+    store: Path = typer.Option(
+        None,
+        "--store",
+        envvar="HOFLON_STORE",
+        help="Artifact store directory (default ./artifacts, or $HOFLON_STORE).",
+        show_default=False,
+    ),
+    json_output: bool = typer.Option(
+        False, "--json", help="Print machine-readable JSON on stdout instead of tables."
+    ),
+    version: bool = typer.Option(
+        False, "--version", callback=_version, is_eager=True, help="Show the version and exit."
+    ),
+) -> None:
+    """Global options shared by every subcommand."""
+    ctx.obj = CliState(store_path=store if store is not None else Path("artifacts"), json=json_output)
+
+
+def _register() -> None:
+    from hoflon_cli.cli import commands, store_cmd
+
+    for name, (func, settings) in commands.COMMANDS.items():
+        app.command(name, **settings)(func)
+    app.add_typer(store_cmd.app, name="store")
+
+
+_register()
+
+
+def main() -> None:
+    """Console-script entry point."""
+    try:
+        code = app(standalone_mode=False)
+    except click.exceptions.Exit as exit_:
+        sys.exit(exit_.exit_code)
+    except click.exceptions.Abort:
+        err_console.print("[bold red]aborted[/]")
+        sys.exit(130)
+    except click.ClickException as err:
+        err.show()
+        sys.exit(err.exit_code)
+    except KeyboardInterrupt:
+        err_console.print("[bold red]interrupted[/]")
+        sys.exit(130)
+    except Exception as err:  # noqa: BLE001 - errors outside a command (e.g. during parsing)
+        if os.environ.get("HOFLON_DEBUG"):
+            raise
+        err_console.print(f"[bold red]error:[/] {type(err).__name__}: {err}")
+        sys.exit(1)
+    sys.exit(code if isinstance(code, int) else 0)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()
