@@ -156,6 +156,8 @@ class HoflonGroup(typer.core.TyperGroup):
             return super().invoke(ctx)
         except (click.exceptions.Exit, click.exceptions.Abort, click.ClickException):
             raise
+        except (typer.Exit, typer.Abort):  # typer's own classes are not click's
+            raise
         except HoflonError as err:
             err_console.print(f"[bold red]error:[/] {_one_line(err)}", markup=True)
             raise click.exceptions.Exit(err.exit_code) from None
@@ -177,4 +179,3 @@ class HoflonGroup(typer.core.TyperGroup):
                 "(set HOFLON_DEBUG=1 for a traceback)"
             )
             raise click.exceptions.Exit(1) from None
-

@@ -58,7 +58,9 @@ def root(
     ),
 ) -> None:
     """Global options shared by every subcommand."""
-    ctx.obj = CliState(store_path=store if store is not None else Path("artifacts"), json=json_output)
+    ctx.obj = CliState(
+        store_path=store if store is not None else Path("artifacts"), json=json_output
+    )
 
 
 def _register() -> None:
@@ -76,9 +78,9 @@ def main() -> None:
     """Console-script entry point."""
     try:
         code = app(standalone_mode=False)
-    except click.exceptions.Exit as exit_:
+    except (click.exceptions.Exit, typer.Exit) as exit_:
         sys.exit(exit_.exit_code)
-    except click.exceptions.Abort:
+    except (click.exceptions.Abort, typer.Abort):
         err_console.print("[bold red]aborted[/]")
         sys.exit(130)
     except click.ClickException as err:

@@ -6,4 +6,6 @@ import typer
 
 from hoflon_cli.cli.common import HoflonGroup
 
-app = typer.Typer(cls=HoflonGroup, no_args_is_help=True, help="Inspect and manage the artifact store.")
+app = typer.Typer(
+    cls=HoflonGroup, no_args_is_help=True, help="Inspect and manage the artifact store."
+)

@@ -1,1 +1,1 @@
-"""hoflon_cli.evaluate"""
+"""hoflon_cli.evaluate: per-episode metrics and their summaries."""

@@ -1,1 +1,1 @@
-"""hoflon_cli.report"""
+"""hoflon_cli.report: tables, figures (physical units from the plant spec), markdown/HTML."""

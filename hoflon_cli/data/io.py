@@ -1,0 +1,235 @@
+"""Reading, writing and validating datasets (Parquet, one row per step).
+
+A dataset file carries its own description in the Parquet key-value metadata under the key
+``hoflon`` (JSON: plant spec, behaviour policy, per-run gains and seeds, root seed, schema
+version, package version). Reading validates the frame against the plant's signal spec, so a
+violation becomes one line naming the column or run, never a traceback further down.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import pandas as pd
+
+from hoflon_cli.errors import DatasetError
+
+if TYPE_CHECKING:
+    from hoflon_cli.plants.base import PlantSpec
+    from hoflon_cli.store import Artifact, ArtifactStore
+
+__all__ = [
+    "DATASET_SCHEMA_VERSION",
+    "DATASET_FILE",
+    "METADATA_KEY",
+    "LoadedDataset",
+    "write_dataset",
+    "read_dataset",
+    "validate_dataset",
+    "load_dataset",
+]
+
+DATASET_SCHEMA_VERSION = 1
+DATASET_FILE = "data.parquet"
+METADATA_KEY = b"hoflon"
+_INDEX_COLUMNS = ("run_id", "step")
+
+
+@dataclass(frozen=True)
+class LoadedDataset:
+    """A validated dataset and where it came from.
+
+    Attributes:
+        frame: One row per step, columns exactly the plant's ``spec.columns``.
+        metadata: The file's ``hoflon`` metadata (empty for foreign files without it).
+        artifact: The store artifact it was read from, or None for a plain file.
+        source: A human-readable description of the source (artifact id or file path).
+    """
+
+    frame: pd.DataFrame
+    metadata: dict[str, Any]
+    artifact: Artifact | None
+    source: str
+
+
+def write_dataset(frame: pd.DataFrame, metadata: dict[str, Any], path: Path) -> None:
+    """Write ``frame`` to ``path`` as Parquet with ``metadata`` embedded (deterministic bytes).
+
+    Args:
+        frame: The dataset, in final column order.
+        metadata: JSON-able description stored under the ``hoflon`` key.
+        path: Destination file.
+    """
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    table = pa.Table.from_pandas(frame, preserve_index=False)
+    merged = dict(table.schema.metadata or {})
+    merged[METADATA_KEY] = json.dumps(metadata, sort_keys=True).encode()
+    table = table.replace_schema_metadata(merged)
+    pq.write_table(table, path, compression="zstd")
+
+
+def read_dataset(path: Path | str, spec: PlantSpec | None = None) -> tuple[pd.DataFrame, dict]:
+    """Read and (when ``spec`` is given) validate a dataset file.
+
+    Raises:
+        DatasetError: unreadable/truncated file, another plant's data, or a validation failure.
+    """
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    path = Path(path)
+    if not path.exists():
+        raise DatasetError(f"dataset file {path} does not exist")
+    if path.is_dir():
+        raise DatasetError(f"dataset path {path} is a directory, not a Parquet file")
+    try:
+        table = pq.read_table(path)
+    except (pa.ArrowException, OSError, ValueError) as err:
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise DatasetError(f"cannot read {path} as Parquet ({first})") from None
+    raw_meta = (table.schema.metadata or {}).get(METADATA_KEY)
+    metadata: dict[str, Any] = {}
+    if raw_meta is not None:
+        try:
+            metadata = json.loads(raw_meta)
+        except ValueError:
+            raise DatasetError(f"{path}: the embedded hoflon metadata is not valid JSON") from None
+        if not isinstance(metadata, dict):
+            raise DatasetError(f"{path}: the embedded hoflon metadata is not a JSON object")
+    frame = table.to_pandas()
+    if spec is not None:
+        _check_metadata(metadata, spec, str(path))
+        frame = validate_dataset(frame, spec, source=str(path))
+    return frame, metadata
+
+
+def _check_metadata(metadata: dict[str, Any], spec: PlantSpec, source: str) -> None:
+    plant = metadata.get("plant")
+    if isinstance(plant, dict):
+        plant = plant.get("id")
+    if plant is not None and plant != spec.id:
+        raise DatasetError(f"{source} holds data of plant {plant!r}, not {spec.id!r}")
+    version = metadata.get("schema_version")
+    if isinstance(version, int) and version > DATASET_SCHEMA_VERSION:
+        raise DatasetError(
+            f"{source} has dataset schema version {version}; this hoflon reads up to "
+            f"{DATASET_SCHEMA_VERSION} (upgrade hoflon)"
+        )
+
+
+def _names(names: list[str] | tuple[str, ...], limit: int = 6) -> str:
+    shown = ", ".join(repr(n) for n in list(names)[:limit])
+    return shown + (f" and {len(names) - limit} more" if len(names) > limit else "")
+
+
+def validate_dataset(
+    frame: pd.DataFrame, spec: PlantSpec, *, source: str = "dataset"
+) -> pd.DataFrame:
+    """Check a frame against the plant's column spec and return it in canonical form.
+
+    Canonical form: exactly ``spec.columns`` in order, int64 ``run_id``/``step``, float64
+    signals, rows sorted by run then step (the check refuses unsorted input rather than
+    silently reordering it, since that usually means two logs were concatenated wrongly).
+
+    Raises:
+        DatasetError: naming the first problem found (column, run, step).
+    """
+    expected = list(spec.columns)
+    if len(frame) == 0:
+        raise DatasetError(f"{source} has no rows")
+    missing = [c for c in expected if c not in frame.columns]
+    if missing:
+        raise DatasetError(
+            f"{source} is missing column(s) {_names(missing)} required for {spec.id}"
+        )
+    extra = [str(c) for c in frame.columns if c not in expected]
+    if extra:
+        raise DatasetError(
+            f"{source} has unexpected column(s) {_names(extra)} (columns for {spec.id}: "
+            f"{', '.join(expected)})"
+        )
+    out: dict[str, np.ndarray] = {}
+    for name in expected:
+        column = frame[name]
+        if name in _INDEX_COLUMNS:
+            if not pd.api.types.is_integer_dtype(column.dtype) or pd.api.types.is_bool_dtype(
+                column.dtype
+            ):
+                raise DatasetError(f"{source}: column {name!r} must be integer, not {column.dtype}")
+            out[name] = column.to_numpy(dtype=np.int64)
+            continue
+        if pd.api.types.is_bool_dtype(column.dtype) or not pd.api.types.is_numeric_dtype(
+            column.dtype
+        ):
+            raise DatasetError(f"{source}: column {name!r} must be numeric, not {column.dtype}")
+        values = column.to_numpy(dtype=np.float64)
+        bad = ~np.isfinite(values)
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise DatasetError(
+                f"{source}: column {name!r} has {int(bad.sum())} non-finite value(s) "
+                f"(first at run {frame['run_id'].iloc[i]}, step {frame['step'].iloc[i]})"
+            )
+        out[name] = values
+    _check_contiguity(out["run_id"], out["step"], source)
+    return pd.DataFrame(out, columns=expected)
+
+
+def _check_contiguity(run_id: np.ndarray, step: np.ndarray, source: str) -> None:
+    """Each run is one block of rows with steps 0, 1, 2, ... in order; runs never repeat."""
+    starts = np.flatnonzero(np.r_[True, run_id[1:] != run_id[:-1]])
+    block_runs = run_id[starts]
+    if len(np.unique(block_runs)) != len(block_runs):
+        seen: set[int] = set()
+        for run in block_runs:
+            if int(run) in seen:
+                raise DatasetError(
+                    f"{source}: run {int(run)} appears in more than one block of rows "
+                    "(duplicated or interleaved runs)"
+                )
+            seen.add(int(run))
+    ends = np.r_[starts[1:], len(run_id)]
+    for start, end in zip(starts, ends, strict=True):
+        steps = step[start:end]
+        expected = np.arange(end - start)
+        if not np.array_equal(steps, expected):
+            bad = int(np.flatnonzero(steps != expected)[0])
+            run = int(run_id[start])
+            if bad > 0 and steps[bad] == steps[bad - 1]:
+                raise DatasetError(f"{source}: run {run} has step {int(steps[bad])} twice")
+            if bad == 0:
+                raise DatasetError(
+                    f"{source}: run {run} starts at step {int(steps[0])}, expected 0"
+                )
+            raise DatasetError(
+                f"{source}: run {run} is not contiguous (step {int(steps[bad])} follows "
+                f"{int(steps[bad - 1])})"
+            )
+
+
+def load_dataset(store: ArtifactStore, ref: str, spec: PlantSpec) -> LoadedDataset:
+    """Resolve ``--dataset``: a store reference (latest, vN, tag, id) or a ``.parquet`` path.
+
+    Raises:
+        DatasetError: for a bad file; StoreError/ArtifactError for a bad reference.
+    """
+    candidate = Path(ref)
+    if ref.endswith(".parquet") or (candidate.exists() and candidate.is_file()):
+        frame, metadata = read_dataset(candidate, spec)
+        return LoadedDataset(frame, metadata, None, str(candidate))
+    if store.latest("dataset", spec.id) is None and ref == "latest":
+        from hoflon_cli.errors import StoreError
+
+        raise StoreError(
+            f"no dataset for {spec.id} in {store.root} yet; run: hoflon generate-data "
+            f"--plant {spec.short} --runs 100"
+        )
+    artifact = store.resolve(ref, kind="dataset", plant=spec.id)
+    frame, metadata = read_dataset(artifact.file(DATASET_FILE), spec)
+    return LoadedDataset(frame, metadata, artifact, artifact.id)
