@@ -1,0 +1,157 @@
+"""Settings of the online phase: objective weights, weight schedule, φ_lat space and solvers.
+
+The ``[control]`` table of a plant's TOML fills :class:`ControlConfig`. The dataclass defaults
+are the authors' polymerization settings (SPEC 6); per-plant values live in the TOML files.
+
+The decision at step k is (SPEC 6)::
+
+    a_k* = argmax_{a in bounds}  w_Q·Q̂(s_k, e_k, I_k, a)/q_scale − w_AE·φ_lat(s_k, a)/φ_scale
+                                 − w_dU·‖a − a_{k−1}‖²
+
+with ``q_scale = φ_scale = 1`` unless ``normalize`` is set (then the critic term is divided by
+the spread of the training returns and φ_lat by a high percentile of its training values, so
+that the weights are dimensionless and transfer between datasets).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+from hoflon_cli.errors import ConfigError
+
+__all__ = ["ControlConfig", "BatchedSolverConfig", "PortfolioConfig", "Weights"]
+
+
+@dataclass(frozen=True)
+class Weights:
+    """One weight set of the objective."""
+
+    w_q: float = 6.0
+    """Weight of the critic term Q̂."""
+    w_ae: float = 0.5
+    """Weight of the manifold penalty φ_lat."""
+    w_du: float = 0.025
+    """Weight of the move penalty ‖a − a_{k−1}‖²."""
+
+
+@dataclass(frozen=True)
+class BatchedSolverConfig:
+    """The fast solver: batched candidate scans with shrinking local refinement.
+
+    Every evaluation round scores one batch of candidates for all lockstep episodes with one
+    critic prediction and one AAE pass. Radii are fractions of each action's box width.
+    """
+
+    global_points: int = 64
+    """Candidates spread over the whole box (a fixed low-discrepancy set)."""
+    local_radii: tuple[float, ...] = (0.2, 0.04, 0.008)
+    """Half-widths of the local candidate sets around the warm start (fractions of the box)."""
+    local_points: int = 24
+    """Candidates per local radius (besides the warm start itself)."""
+    refine_rounds: int = 2
+    """Rounds of local refinement around the best candidate so far."""
+    refine_points: int = 24
+    """Candidates per refinement round."""
+    refine_shrink: float = 0.5
+    """Radius factor applied to the winner's neighbourhood at each refinement round."""
+    pattern_seed: int = 0
+    """Seed of the fixed candidate pattern (the pattern is the same at every step)."""
+
+
+@dataclass(frozen=True)
+class PortfolioConfig:
+    """The authors' derivative-free portfolio (SPEC 6), evaluating one candidate at a time."""
+
+    methods: tuple[str, ...] = ("nelder-mead", "powell", "direct")
+    """Solvers run in turn: any of "nelder-mead", "powell", "direct"."""
+    maxiter: int = 250
+    """Iteration limit of Nelder–Mead and Powell."""
+    powell_bounded: bool = True
+    """Pass the action box to Powell (poly) or run it unbounded and clip (paper)."""
+    clip_during_search: bool = False
+    """Clip every candidate before evaluating it (paper) rather than only the results (poly)."""
+    direct_maxiter: int = 40
+    """Iteration limit of DIRECT."""
+    direct_eps: float = 0.1
+    """DIRECT's eps (minimal improvement for a rectangle to be potentially optimal)."""
+
+
+_SOLVERS = ("batched", "portfolio")
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    """Online HOFLON controller settings (defaults: the authors' poly code, SPEC 6)."""
+
+    w_q: float = 6.0
+    """Transient weight of the critic term."""
+    w_ae: float = 0.5
+    """Transient weight of the manifold penalty φ_lat."""
+    w_du: float = 0.025
+    """Transient weight of the move penalty ‖a − a_{k−1}‖²."""
+    settled_w_q: float | None = None
+    """Critic weight once settled (None: same as ``w_q``)."""
+    settled_w_ae: float | None = None
+    """Manifold weight once settled (None: same as ``w_ae``)."""
+    settled_w_du: float | None = None
+    """Move weight once settled (None: same as ``w_du``)."""
+    corridor: tuple[float, ...] = ()
+    """Settling corridor: |error_i| thresholds in scaled units, one per error (empty: none)."""
+    corridor_steps: int = 4
+    """Consecutive steps inside the corridor before the settled weights apply."""
+    corridor_inclusive: bool = False
+    """Inside means |e_i| <= threshold (True) or |e_i| < threshold (False)."""
+    settle_after_step: int = -1
+    """Settled weights also apply at every step k > this value (-1: never by time)."""
+    latch: bool = True
+    """Once settled, stay settled for the rest of the episode (else re-checked every step)."""
+    phi_space: Literal["raw", "scaled"] = "raw"
+    """Where φ_lat is measured: the dataset's own units ("raw") or the AAE's [-1, 1] space."""
+    normalize: bool = False
+    """Divide Q̂ by the training-return spread and φ_lat by its training percentile."""
+    phi_percentile: float = 95.0
+    """Percentile of the training φ_lat used as its scale when ``normalize`` is set."""
+    initial_action: tuple[float, ...] = ()
+    """a_{−1}: warm start and move reference at k = 0 (empty: the middle of the box)."""
+    warm_start: bool = True
+    """Search around a_{k−1} (True) or always around ``initial_action`` (False)."""
+    solver: Literal["batched", "portfolio"] = "batched"
+    """Decision-time optimiser: the fast batched search or the authors' portfolio."""
+    batched: BatchedSolverConfig = field(default_factory=BatchedSolverConfig)
+    """Settings of the batched solver."""
+    portfolio: PortfolioConfig = field(default_factory=PortfolioConfig)
+    """Settings of the portfolio solver."""
+
+    def __post_init__(self) -> None:
+        if self.solver not in _SOLVERS:
+            raise ConfigError(f"unknown solver '{self.solver}' (known: {', '.join(_SOLVERS)})")
+        if self.phi_space not in ("raw", "scaled"):
+            raise ConfigError(f"phi_space must be 'raw' or 'scaled', got {self.phi_space!r}")
+        if self.corridor_steps < 1:
+            raise ConfigError(f"corridor_steps must be at least 1, got {self.corridor_steps}")
+        if not 0.0 < self.phi_percentile <= 100.0:
+            raise ConfigError(f"phi_percentile must be in (0, 100], got {self.phi_percentile}")
+        unknown = [m for m in self.portfolio.methods if m not in ("nelder-mead", "powell", "direct")]
+        if unknown:
+            raise ConfigError(f"unknown portfolio method '{unknown[0]}' in [control.portfolio]")
+        if self.batched.global_points < 0 or self.batched.local_points < 0:
+            raise ConfigError("batched solver point counts must not be negative")
+
+    @property
+    def transient(self) -> Weights:
+        """Weights applied until the process settles."""
+        return Weights(self.w_q, self.w_ae, self.w_du)
+
+    @property
+    def settled(self) -> Weights:
+        """Weights applied once the process is settled (tighten_weights)."""
+
+        def pick(value: float | None, fallback: float) -> float:
+            return fallback if value is None else value
+
+        return Weights(
+            pick(self.settled_w_q, self.w_q),
+            pick(self.settled_w_ae, self.w_ae),
+            pick(self.settled_w_du, self.w_du),
+        )

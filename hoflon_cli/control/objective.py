@@ -1,0 +1,356 @@
+"""The decision-time objective of HOFLON (SPEC 6) and the feature layout it is evaluated on.
+
+At step k, with the state s_k, errors e_k and integrators I_k fixed::
+
+    J(a) = w_Q·Q̂(s_k, e_k, I_k, a)/q_scale − w_AE·φ_lat(s_k, a)/φ_scale − w_dU·‖a − a_{k−1}‖²
+
+:func:`objective_terms` is the pure arithmetic. :class:`Objective` holds the frozen models and
+the feature layout; :meth:`Objective.problem` fixes one step's states for N lockstep episodes
+and returns a :class:`StepProblem` whose :meth:`~StepProblem.evaluate` scores a batch of
+candidate actions for all episodes with ONE critic prediction and ONE AAE pass.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, Protocol
+
+import numpy as np
+
+from hoflon_cli.errors import ArtifactError
+
+if TYPE_CHECKING:
+    from hoflon_cli.plants.base import PlantSpec
+
+__all__ = [
+    "CriticLike",
+    "ManifoldLike",
+    "ObjectiveScales",
+    "ObjectiveTerms",
+    "objective_terms",
+    "FeatureLayout",
+    "Objective",
+    "StepProblem",
+]
+
+
+class CriticLike(Protocol):
+    """What the controller needs from a critic: Q̂ for rows in ``critic_features`` order."""
+
+    def predict(self, X: np.ndarray) -> np.ndarray: ...
+
+
+class ManifoldLike(Protocol):
+    """What the controller needs from an AAE: φ_lat per row of raw (dataset-unit) features."""
+
+    def reconstruction_error(self, X: np.ndarray, space: str = ...) -> np.ndarray: ...
+
+
+@dataclass(frozen=True)
+class ObjectiveScales:
+    """Divisors that make the critic and manifold terms dimensionless (1 = off)."""
+
+    q: float = 1.0
+    """Critic scale, e.g. the standard deviation of the training returns."""
+    phi: float = 1.0
+    """φ_lat scale, e.g. a high percentile of φ_lat on the training rows."""
+
+    def to_dict(self) -> dict[str, float]:
+        """JSON-able form."""
+        return {"q": self.q, "phi": self.phi}
+
+
+@dataclass(frozen=True)
+class ObjectiveTerms:
+    """The objective's pieces at some candidate actions (arrays of one common shape).
+
+    ``total = value − manifold − move``; all three weighted terms are non-negative-signed
+    contributions as written in SPEC 6 (``value`` may be negative when Q̂ is).
+    """
+
+    q_hat: np.ndarray
+    """Critic prediction Q̂ (raw, in return units)."""
+    phi_lat: np.ndarray
+    """Manifold error φ_lat in the configured space (unweighted, unnormalised)."""
+    move_sq: np.ndarray
+    """‖a − a_{k−1}‖²."""
+    value: np.ndarray
+    """w_Q·Q̂/q_scale."""
+    manifold: np.ndarray
+    """w_AE·φ_lat/φ_scale."""
+    move: np.ndarray
+    """w_dU·‖a − a_{k−1}‖²."""
+
+    @property
+    def total(self) -> np.ndarray:
+        """J = value − manifold − move."""
+        return self.value - self.manifold - self.move
+
+    def take(self, index: Any) -> ObjectiveTerms:
+        """The terms at ``index`` (any numpy index, applied to every array)."""
+        return ObjectiveTerms(
+            *(np.asarray(getattr(self, name))[index] for name in _TERM_FIELDS)  # type: ignore[arg-type]
+        )
+
+
+_TERM_FIELDS = ("q_hat", "phi_lat", "move_sq", "value", "manifold", "move")
+
+
+def objective_terms(
+    q_hat: np.ndarray,
+    phi_lat: np.ndarray,
+    actions: np.ndarray,
+    previous: np.ndarray,
+    w_q: Any,
+    w_ae: Any,
+    w_du: Any,
+    scales: ObjectiveScales | None = None,
+) -> ObjectiveTerms:
+    """J(a) = w_Q·Q̂/q_scale − w_AE·φ_lat/φ_scale − w_dU·‖a − a_prev‖², term by term.
+
+    Args:
+        q_hat: Critic values, shape S.
+        phi_lat: Manifold errors, shape S.
+        actions: Candidate actions, shape S + (n_actions,).
+        previous: a_{k−1}, broadcastable to ``actions``.
+        w_q, w_ae, w_du: Weights, scalars or arrays broadcastable to S.
+        scales: Divisors of the critic and manifold terms (default: none).
+
+    Returns:
+        The :class:`ObjectiveTerms` (each of shape S).
+    """
+    scales = scales if scales is not None else ObjectiveScales()
+    q_hat = np.asarray(q_hat, dtype=np.float64)
+    phi_lat = np.asarray(phi_lat, dtype=np.float64)
+    delta = np.asarray(actions, dtype=np.float64) - np.asarray(previous, dtype=np.float64)
+    move_sq = np.sum(delta * delta, axis=-1)
+    return ObjectiveTerms(
+        q_hat=q_hat,
+        phi_lat=phi_lat,
+        move_sq=move_sq,
+        value=np.asarray(w_q, dtype=np.float64) * q_hat / scales.q,
+        manifold=np.asarray(w_ae, dtype=np.float64) * phi_lat / scales.phi,
+        move=np.asarray(w_du, dtype=np.float64) * move_sq,
+    )
+
+
+class FeatureLayout:
+    """Where each model feature comes from: an observation, an error, an integrator or an action.
+
+    The names come from the model (its training feature spec); their meaning comes from the plant
+    spec, exactly as the dataset defines the columns of row k.
+
+    Args:
+        spec: The plant spec.
+        features: Feature names in the model's column order.
+        model: What the layout is for (only used in messages), e.g. "critic".
+
+    Raises:
+        ArtifactError: A feature is not an observation, error, integrator or action.
+    """
+
+    def __init__(self, spec: PlantSpec, features: Sequence[str], model: str = "model") -> None:
+        self.features = tuple(features)
+        sources = {
+            "observation": tuple(s.name for s in spec.observations),
+            "error": tuple(spec.errors),
+            "integrator": tuple(spec.integrators),
+            "action": tuple(s.name for s in spec.actions),
+        }
+        self._columns: dict[str, list[tuple[int, int]]] = {key: [] for key in sources}
+        for column, name in enumerate(self.features):
+            for key, names in sources.items():
+                if name in names:
+                    self._columns[key].append((column, names.index(name)))
+                    break
+            else:
+                raise ArtifactError(
+                    f"{model} feature '{name}' is not an observation, error, integrator or "
+                    f"action of plant {spec.id}"
+                )
+        self.n_features = len(self.features)
+        self.n_actions = spec.n_actions
+        self.action_columns = np.array([c for c, _ in self._columns["action"]], dtype=np.int64)
+        self.action_sources = np.array([i for _, i in self._columns["action"]], dtype=np.int64)
+
+    def base(
+        self, observations: np.ndarray, errors: np.ndarray, integrators: np.ndarray
+    ) -> np.ndarray:
+        """(n, n_features) rows with the state part filled in and the action columns zero."""
+        n = len(observations)
+        rows = np.zeros((n, self.n_features), dtype=np.float64)
+        arrays = {"observation": observations, "error": errors, "integrator": integrators}
+        for key, array in arrays.items():
+            for column, index in self._columns[key]:
+                rows[:, column] = array[:, index]
+        return rows
+
+    def with_actions(self, base: np.ndarray, candidates: np.ndarray) -> np.ndarray:
+        """Rows for every candidate: (n·m, n_features) from base (n, f) and candidates (n, m, d).
+
+        Rows are episode-major: episode i's candidates occupy rows i·m … i·m + m − 1.
+        """
+        n, m, _ = candidates.shape
+        rows = np.repeat(base, m, axis=0)
+        if len(self.action_columns):
+            flat = candidates.reshape(n * m, -1)
+            rows[:, self.action_columns] = flat[:, self.action_sources]
+        return rows
+
+
+def model_features(model: Any, default: Sequence[str]) -> tuple[str, ...]:
+    """A model's own feature names (``model.features``) or ``default`` when it has none."""
+    names = getattr(model, "features", None)
+    return tuple(names) if names else tuple(default)
+
+
+class Objective:
+    """The frozen critic and AAE with their feature layouts: builds one step's problem.
+
+    Args:
+        spec: The plant spec.
+        critic: Anything with ``predict(X) -> (n,)`` on ``critic_features`` rows.
+        aae: Anything with ``reconstruction_error(X, space=...) -> (n,)`` on raw AAE rows.
+        phi_space: "raw" (dataset units) or "scaled" (the AAE's [-1, 1] space).
+        scales: Term divisors (see :class:`ObjectiveScales`).
+    """
+
+    def __init__(
+        self,
+        spec: PlantSpec,
+        critic: CriticLike,
+        aae: ManifoldLike,
+        *,
+        phi_space: str = "raw",
+        scales: ObjectiveScales | None = None,
+    ) -> None:
+        self.spec = spec
+        self.critic = critic
+        self.aae = aae
+        self.phi_space = phi_space
+        self.scales = scales if scales is not None else ObjectiveScales()
+        self.critic_layout = FeatureLayout(
+            spec, model_features(critic, spec.critic_features), "critic"
+        )
+        self.aae_layout = FeatureLayout(spec, model_features(aae, spec.aae_features), "AAE")
+        self.low = spec.action_low
+        self.high = spec.action_high
+
+    def q_hat(self, rows: np.ndarray) -> np.ndarray:
+        """Critic predictions for critic rows, as float64."""
+        return np.asarray(self.critic.predict(rows), dtype=np.float64).reshape(len(rows))
+
+    def phi_lat(self, rows: np.ndarray) -> np.ndarray:
+        """φ_lat for AAE rows in the configured space, as float64."""
+        values = self.aae.reconstruction_error(rows, space=self.phi_space)
+        return np.asarray(values, dtype=np.float64).reshape(len(rows))
+
+    def problem(
+        self,
+        observations: np.ndarray,
+        errors: np.ndarray,
+        integrators: np.ndarray,
+        previous: np.ndarray,
+        weights: np.ndarray,
+    ) -> StepProblem:
+        """Fix step k's states for N episodes.
+
+        Args:
+            observations: (n, n_obs) measurements y_k.
+            errors: (n, n_err) errors e_k.
+            integrators: (n, n_int) integrators I_k (as in dataset row k).
+            previous: (n, n_act) a_{k−1}.
+            weights: (n, 3) per-episode [w_Q, w_AE, w_dU].
+        """
+        return StepProblem(
+            self,
+            self.critic_layout.base(observations, errors, integrators),
+            self.aae_layout.base(observations, errors, integrators),
+            np.asarray(previous, dtype=np.float64),
+            np.asarray(weights, dtype=np.float64),
+        )
+
+
+class StepProblem:
+    """One step's objective for N episodes: J_i(a) for each episode i.
+
+    Attributes:
+        n: Number of episodes.
+        previous: (n, n_act) a_{k−1}.
+        low, high: (n_act,) action bounds.
+        n_rows: Model rows evaluated so far (critic rows; the AAE sees the same number).
+        n_calls: Model calls so far (one critic and one AAE call each).
+    """
+
+    def __init__(
+        self,
+        objective: Objective,
+        critic_base: np.ndarray,
+        aae_base: np.ndarray,
+        previous: np.ndarray,
+        weights: np.ndarray,
+    ) -> None:
+        self.objective = objective
+        self._critic_base = critic_base
+        self._aae_base = aae_base
+        self.previous = previous
+        self.weights = weights
+        self.n = len(previous)
+        self.low = objective.low
+        self.high = objective.high
+        self.n_rows = 0
+        self.n_calls = 0
+
+    def evaluate(self, candidates: np.ndarray) -> ObjectiveTerms:
+        """Terms at candidates (n, m, n_act) for all episodes: one critic and one AAE call.
+
+        Returns:
+            :class:`ObjectiveTerms` with arrays of shape (n, m).
+        """
+        candidates = np.asarray(candidates, dtype=np.float64)
+        n, m, _ = candidates.shape
+        objective = self.objective
+        q_hat = objective.q_hat(objective.critic_layout.with_actions(self._critic_base, candidates))
+        phi = objective.phi_lat(objective.aae_layout.with_actions(self._aae_base, candidates))
+        self.n_rows += n * m
+        self.n_calls += 1
+        w = self.weights
+        return objective_terms(
+            q_hat.reshape(n, m),
+            phi.reshape(n, m),
+            candidates,
+            self.previous[:, None, :],
+            w[:, 0:1],
+            w[:, 1:2],
+            w[:, 2:3],
+            objective.scales,
+        )
+
+    def evaluate_one(self, episode: int, action: np.ndarray) -> float:
+        """J of one episode at one action (one single-row critic and AAE call, like the authors)."""
+        objective = self.objective
+        candidate = np.asarray(action, dtype=np.float64).reshape(1, 1, -1)
+        q_hat = objective.q_hat(
+            objective.critic_layout.with_actions(self._critic_base[episode : episode + 1], candidate)
+        )
+        phi = objective.phi_lat(
+            objective.aae_layout.with_actions(self._aae_base[episode : episode + 1], candidate)
+        )
+        self.n_rows += 1
+        self.n_calls += 1
+        w = self.weights[episode]
+        terms = objective_terms(
+            q_hat, phi, candidate[0], self.previous[episode], w[0], w[1], w[2], objective.scales
+        )
+        return float(terms.total[0])
+
+    def subset(self, episodes: np.ndarray) -> StepProblem:
+        """The same step restricted to some episodes (shares the call counters' meaning)."""
+        return StepProblem(
+            self.objective,
+            self._critic_base[episodes],
+            self._aae_base[episodes],
+            self.previous[episodes],
+            self.weights[episodes],
+        )

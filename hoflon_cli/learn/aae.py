@@ -1,0 +1,611 @@
+"""Adversarial autoencoder: the data-manifold term φ_lat of HOFLON (SPEC 5.2).
+
+Features are min-max scaled to [−1, 1] with a scaler fitted on the training runs (all but the
+last runs of the dataset). The default ("code") variant, as the authors ran it:
+
+- encoder  in→64 (tanh)→16 (tanh)→4 (linear); decoder 4→16 (tanh)→64 (tanh)→in (linear);
+- discriminator 4→32 (LeakyReLU 0.2)→16 (LeakyReLU 0.2)→1 (sigmoid); prior z ~ N(0, I_4);
+- Xavier-uniform weights, zero biases; Adam for the autoencoder and for the discriminator;
+- per batch: (1) reconstruction MSE step on encoder+decoder; (2) discriminator step with
+  BCE(D(z_prior), 1) + BCE(D(enc(x).detach()), 0); (3) generator step BCE(D(enc(x)), 1) on the
+  encoder (taken by the autoencoder's optimiser; the decoder has no gradient then).
+
+The "paper" variant: encoder in→64→32→4 with batch-norm and LeakyReLU(0.1), decoder
+4→32→64→in with LeakyReLU(0.1) and a tanh output, and a WGAN critic with gradient penalty:
+L_D = E[D(enc(x))] − E[D(z)] + λ·E[(‖∇D(ẑ)‖₂ − 1)²], ẑ = εz + (1−ε)enc(x); L_G = −E[D(enc(x))].
+
+φ_lat(x) = mean over features of the squared reconstruction error, in the [−1, 1] scaled space
+or in the dataset's own feature units ("raw"); SPEC 6 uses raw for poly, scaled for paper.
+
+Everything random (initial weights, shuffling, prior samples, interpolation) draws from one
+local ``torch.Generator`` seeded by ``random_state``, and training runs with a fixed thread
+count and deterministic algorithms, so a seed gives identical weights on a CPU.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Literal
+
+import numpy as np
+import pandas as pd
+
+from hoflon_cli.config import config_from_dict, config_to_dict
+from hoflon_cli.errors import ArtifactError, DatasetError
+from hoflon_cli.learn.critic import Progress
+from hoflon_cli.learn.features import (
+    MinMaxScaler,
+    as_matrix,
+    check_model_identity,
+    feature_matrix,
+    library_versions,
+    read_model_json,
+    split_runs,
+    write_model_json,
+)
+
+if TYPE_CHECKING:
+    import torch
+
+    from hoflon_cli.learn.features import PlantLike
+
+__all__ = [
+    "AAEConfig",
+    "AdversarialAutoencoder",
+    "train_aae",
+    "architecture",
+    "aae_feature_names",
+    "Space",
+]
+
+Space = Literal["scaled", "raw"]
+
+
+@dataclass(frozen=True)
+class AAEConfig:
+    """Training settings of the adversarial autoencoder (defaults: the authors' code recipe).
+
+    The paper's poly variant is ``variant = "paper"`` together with ``adam_beta1 = 0.5``,
+    ``epochs = 250`` and ``patience = 20``.
+    """
+
+    features: Literal["default", "with_integrators"] = "default"
+    """Feature set: the plant's aae_features, or aae_features_with_integrators (poly: 11)."""
+    variant: Literal["code", "paper"] = "code"
+    """Architecture and adversarial loss: the authors' code (GAN) or the paper's (WGAN-GP)."""
+    latent_dim: int = 4
+    """Size of the latent code (prior N(0, I))."""
+    learning_rate: float = 1e-5
+    """Adam learning rate of the encoder/decoder."""
+    disc_learning_rate: float = 1e-5
+    """Adam learning rate of the discriminator."""
+    adam_beta1: float = 0.9
+    """Adam β1 of both optimisers (the paper's variant uses 0.5)."""
+    adam_beta2: float = 0.999
+    """Adam β2 of both optimisers."""
+    batch_size: int = 256
+    """Rows per mini-batch."""
+    epochs: int = 500
+    """Maximum number of passes over the training rows."""
+    patience: int = 0
+    """Stop after this many epochs without a better validation MSE; 0 disables early stopping."""
+    validation_runs: int = 5
+    """With patience > 0: final training runs kept out of the gradient steps for validation."""
+    gradient_penalty: float = 10.0
+    """WGAN-GP weight λ (paper variant only)."""
+    holdout_runs: int = 5
+    """Number of final runs held out as the test set (used when holdout_fraction is 0)."""
+    holdout_fraction: float = 0.0
+    """If > 0, hold out ceil(fraction · n_runs) final runs instead of holdout_runs."""
+    phi_space: Space = "raw"
+    """Default space of φ_lat: "raw" (dataset units) or "scaled" ([−1, 1] min-max space)."""
+    n_threads: int = 1
+    """Torch CPU threads while training (fixed so results do not depend on the machine)."""
+
+
+def aae_feature_names(spec: PlantLike, config: AAEConfig) -> tuple[str, ...]:
+    """The plant's AAE feature names selected by ``config.features``."""
+    if config.features == "with_integrators":
+        return tuple(spec.aae_features_with_integrators)
+    return tuple(spec.aae_features)
+
+
+def architecture(variant: str, n_features: int, latent_dim: int = 4) -> dict[str, Any]:
+    """JSON description of the three networks of a variant (saved beside the weights)."""
+    if variant == "code":
+        return {
+            "variant": variant,
+            "n_features": n_features,
+            "latent_dim": latent_dim,
+            "encoder": _mlp_spec([n_features, 64, 16, latent_dim], "tanh", 0.0, False, "linear"),
+            "decoder": _mlp_spec([latent_dim, 16, 64, n_features], "tanh", 0.0, False, "linear"),
+            "discriminator": _mlp_spec([latent_dim, 32, 16, 1], "leaky_relu", 0.2, False, "linear"),
+            "adversary": "gan",
+        }
+    if variant == "paper":
+        return {
+            "variant": variant,
+            "n_features": n_features,
+            "latent_dim": latent_dim,
+            "encoder": _mlp_spec(
+                [n_features, 64, 32, latent_dim], "leaky_relu", 0.1, True, "linear"
+            ),
+            "decoder": _mlp_spec([latent_dim, 32, 64, n_features], "leaky_relu", 0.1, False, "tanh"),
+            "discriminator": _mlp_spec([latent_dim, 32, 16, 1], "leaky_relu", 0.2, False, "linear"),
+            "adversary": "wgan-gp",
+        }
+    raise ValueError(f"unknown AAE variant {variant!r}")
+
+
+def _mlp_spec(
+    sizes: list[int], hidden: str, slope: float, batch_norm: bool, output: str
+) -> dict[str, Any]:
+    # The GAN discriminator's sigmoid is folded into BCE-with-logits for numerical stability,
+    # so its last layer is stored as linear.
+    return {
+        "sizes": sizes,
+        "hidden": hidden,
+        "slope": slope,
+        "batch_norm": batch_norm,
+        "output": output,
+    }
+
+
+def _build_mlp(spec: dict[str, Any]) -> torch.nn.Sequential:
+    from torch import nn
+
+    sizes = spec["sizes"]
+    layers: list[nn.Module] = []
+    for i, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:], strict=True)):
+        layers.append(nn.Linear(n_in, n_out))
+        if i < len(sizes) - 2:
+            if spec["batch_norm"]:
+                layers.append(nn.BatchNorm1d(n_out))
+            layers.append(
+                nn.Tanh() if spec["hidden"] == "tanh" else nn.LeakyReLU(spec["slope"])
+            )
+    if spec["output"] == "tanh":
+        layers.append(nn.Tanh())
+    return nn.Sequential(*layers)
+
+
+def _build_networks(arch: dict[str, Any]) -> torch.nn.ModuleDict:
+    from torch import nn
+
+    return nn.ModuleDict(
+        {
+            "encoder": _build_mlp(arch["encoder"]),
+            "decoder": _build_mlp(arch["decoder"]),
+            "discriminator": _build_mlp(arch["discriminator"]),
+        }
+    )
+
+
+def _initialise(networks: torch.nn.Module, generator: torch.Generator) -> None:
+    """Xavier-uniform weights and zero biases on every linear layer, drawn from ``generator``."""
+    from torch import nn
+
+    for module in networks.modules():
+        if isinstance(module, nn.Linear):
+            nn.init.xavier_uniform_(module.weight, generator=generator)
+            nn.init.zeros_(module.bias)
+
+
+@contextmanager
+def _deterministic_cpu(n_threads: int) -> Iterator[None]:
+    """Fixed torch thread count and deterministic algorithms, restored on exit."""
+    import torch
+
+    threads = torch.get_num_threads()
+    deterministic = torch.are_deterministic_algorithms_enabled()
+    torch.set_num_threads(max(1, n_threads))
+    torch.use_deterministic_algorithms(True)
+    try:
+        yield
+    finally:
+        torch.use_deterministic_algorithms(deterministic)
+        torch.set_num_threads(threads)
+
+
+# ------------------------------------------------------------------------------------ losses
+
+
+def gan_discriminator_loss(real_logits: torch.Tensor, fake_logits: torch.Tensor) -> torch.Tensor:
+    """BCE(D(z_prior), 1) + BCE(D(enc(x)), 0), each a mean over its batch (D = sigmoid∘logits)."""
+    import torch
+    from torch.nn import functional
+
+    return functional.binary_cross_entropy_with_logits(
+        real_logits, torch.ones_like(real_logits)
+    ) + functional.binary_cross_entropy_with_logits(fake_logits, torch.zeros_like(fake_logits))
+
+
+def gan_generator_loss(fake_logits: torch.Tensor) -> torch.Tensor:
+    """BCE(D(enc(x)), 1): the encoder tries to make its codes look like prior samples."""
+    import torch
+    from torch.nn import functional
+
+    return functional.binary_cross_entropy_with_logits(fake_logits, torch.ones_like(fake_logits))
+
+
+def gradient_penalty(
+    critic: torch.nn.Module, real: torch.Tensor, fake: torch.Tensor, generator: torch.Generator
+) -> torch.Tensor:
+    """E[(‖∇_ẑ D(ẑ)‖₂ − 1)²] at ẑ = ε·real + (1 − ε)·fake, ε ~ U(0, 1) per row."""
+    import torch
+
+    epsilon = torch.rand(real.shape[0], 1, generator=generator)
+    mixed = (epsilon * real + (1 - epsilon) * fake).requires_grad_(True)
+    (grad,) = torch.autograd.grad(critic(mixed).sum(), mixed, create_graph=True)
+    return ((grad.norm(2, dim=1) - 1) ** 2).mean()
+
+
+# --------------------------------------------------------------------------------- the model
+
+
+class AdversarialAutoencoder:
+    """Adversarial autoencoder with the scikit-learn estimator contract.
+
+    Args:
+        features: Feature names in column order (the plant's AAE features).
+        plant_id: Plant id the model belongs to.
+        config: Architecture variant and training settings.
+        random_state: Seed of the local torch generator (weights, shuffling, prior samples).
+    """
+
+    kind = "aae"
+
+    def __init__(
+        self,
+        features: Sequence[str],
+        plant_id: str = "",
+        config: AAEConfig | None = None,
+        random_state: int = 0,
+    ) -> None:
+        self.features = tuple(features)
+        self.plant_id = plant_id
+        self.config = config if config is not None else AAEConfig()
+        self.random_state = random_state
+
+    # ------------------------------------------------------------------------------ training
+
+    def fit(
+        self,
+        X: Any,
+        *,
+        validation: Any = None,
+        progress: Progress | None = None,
+    ) -> AdversarialAutoencoder:
+        """Fit the scaler and the three networks.
+
+        Args:
+            X: Training rows (DataFrame, or array in ``features`` order), raw dataset units.
+            validation: Optional rows for early stopping (used when ``config.patience > 0``);
+                the scaler is fitted on ``X`` and ``validation`` together.
+            progress: ``progress(epoch, recon_loss=, adv_loss=, disc_loss=[, val_loss=])``
+                after every epoch (epoch is 1-based; losses are means over the epoch's batches).
+        """
+        import torch
+
+        cfg = self.config
+        train = as_matrix(X, self.features)
+        val = as_matrix(validation, self.features) if validation is not None else None
+        self.scaler_ = MinMaxScaler((-1.0, 1.0)).fit(
+            train if val is None else np.vstack([train, val])
+        )
+        self.architecture_ = architecture(cfg.variant, len(self.features), cfg.latent_dim)
+        with _deterministic_cpu(cfg.n_threads):
+            generator = torch.Generator().manual_seed(int(self.random_state))
+            networks = _build_networks(self.architecture_)
+            _initialise(networks, generator)
+            self.history_ = self._train(networks, train, val, generator, progress)
+        networks.eval()
+        self.networks_ = networks
+        self.n_features_in_ = len(self.features)
+        self.phi_stats_ = {space: _phi_stats(self.reconstruction_error(train, space)) for space in ("scaled", "raw")}
+        return self
+
+    def _train(
+        self,
+        networks: torch.nn.ModuleDict,
+        train: np.ndarray,
+        val: np.ndarray | None,
+        generator: torch.Generator,
+        progress: Progress | None,
+    ) -> dict[str, Any]:
+        import torch
+        from torch.nn import functional
+
+        cfg = self.config
+        wgan = self.architecture_["adversary"] == "wgan-gp"
+        batch_norm = self.architecture_["encoder"]["batch_norm"]
+        encoder, decoder, critic = (
+            networks["encoder"],
+            networks["decoder"],
+            networks["discriminator"],
+        )
+        betas = (cfg.adam_beta1, cfg.adam_beta2)
+        opt_ae = torch.optim.Adam(
+            [*encoder.parameters(), *decoder.parameters()], lr=cfg.learning_rate, betas=betas
+        )
+        opt_disc = torch.optim.Adam(critic.parameters(), lr=cfg.disc_learning_rate, betas=betas)
+        data = torch.as_tensor(self.scaler_.transform(train), dtype=torch.float32)
+        val_data = (
+            torch.as_tensor(self.scaler_.transform(val), dtype=torch.float32)
+            if val is not None
+            else None
+        )
+        early_stopping = cfg.patience > 0 and val_data is not None
+        history: dict[str, Any] = {"recon_loss": [], "adv_loss": [], "disc_loss": []}
+        if early_stopping:
+            history["val_loss"] = []
+        best = (float("inf"), 0, None)
+        n_rows = data.shape[0]
+        for epoch in range(1, cfg.epochs + 1):
+            networks.train()
+            order = torch.randperm(n_rows, generator=generator)
+            sums = np.zeros(3)
+            n_batches = 0
+            for start in range(0, n_rows, cfg.batch_size):
+                index = order[start : start + cfg.batch_size]
+                if batch_norm and len(index) < 2:  # batch-norm cannot train on one row
+                    continue
+                x = data[index]
+                # (1) reconstruction step on encoder + decoder
+                opt_ae.zero_grad()
+                recon = functional.mse_loss(decoder(encoder(x)), x)
+                recon.backward()
+                opt_ae.step()
+                # (2) discriminator step: prior samples are real, detached codes fake
+                opt_disc.zero_grad()
+                fake = encoder(x).detach()
+                real = torch.randn(len(index), cfg.latent_dim, generator=generator)
+                if wgan:
+                    disc = (
+                        critic(fake).mean()
+                        - critic(real).mean()
+                        + cfg.gradient_penalty * gradient_penalty(critic, real, fake, generator)
+                    )
+                else:
+                    disc = gan_discriminator_loss(critic(real), critic(fake))
+                disc.backward()
+                opt_disc.step()
+                # (3) generator step on the encoder (the decoder gets no gradient here)
+                opt_ae.zero_grad()
+                scores = critic(encoder(x))
+                adv = -scores.mean() if wgan else gan_generator_loss(scores)
+                adv.backward()
+                opt_ae.step()
+                sums += (recon.item(), adv.item(), disc.item())
+                n_batches += 1
+            means = sums / max(n_batches, 1)
+            fields = {"recon_loss": means[0], "adv_loss": means[1], "disc_loss": means[2]}
+            for key, value in fields.items():
+                history[key].append(float(value))
+            if early_stopping:
+                networks.eval()
+                with torch.inference_mode():
+                    val_loss = float(
+                        functional.mse_loss(decoder(encoder(val_data)), val_data).item()
+                    )
+                history["val_loss"].append(val_loss)
+                fields["val_loss"] = val_loss
+                if val_loss < best[0]:
+                    best = (val_loss, epoch, copy.deepcopy(networks.state_dict()))
+            if progress is not None:
+                progress(epoch, **{k: float(v) for k, v in fields.items()})
+            if early_stopping and epoch - best[1] >= cfg.patience:
+                break
+        history["epochs_run"] = len(history["recon_loss"])
+        if early_stopping and best[2] is not None:
+            networks.load_state_dict(best[2])
+            history["best_epoch"] = best[1]
+        return history
+
+    # ----------------------------------------------------------------------------- inference
+
+    def _check_fitted(self) -> None:
+        if not hasattr(self, "networks_"):
+            raise RuntimeError("AdversarialAutoencoder is not fitted; call fit() or load()")
+
+    def _scaled_reconstruction(self, X: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(raw X, scaled X, scaled reconstruction), without autograd."""
+        import torch
+
+        self._check_fitted()
+        raw = as_matrix(X, self.features)
+        scaled = self.scaler_.transform(raw)
+        with torch.inference_mode():
+            inputs = torch.from_numpy(scaled.astype(np.float32))
+            outputs = self.networks_["decoder"](self.networks_["encoder"](inputs))
+        return raw, scaled, outputs.numpy().astype(np.float64)
+
+    def encode(self, X: Any) -> np.ndarray:
+        """Latent codes (n, latent_dim) of raw-unit rows."""
+        import torch
+
+        self._check_fitted()
+        scaled = self.scaler_.transform(as_matrix(X, self.features))
+        with torch.inference_mode():
+            codes = self.networks_["encoder"](torch.from_numpy(scaled.astype(np.float32)))
+        return codes.numpy().astype(np.float64)
+
+    def reconstruct(self, X: Any) -> np.ndarray:
+        """Reconstructions of raw-unit rows, in raw units."""
+        _, _, recon = self._scaled_reconstruction(X)
+        return self.scaler_.inverse_transform(recon)
+
+    predict = reconstruct
+
+    def reconstruction_error(self, X: Any, space: Space | None = None) -> np.ndarray:
+        """φ_lat per row: mean over features of the squared reconstruction error.
+
+        Args:
+            X: Rows in raw dataset units (DataFrame, or array (n, n_features) in feature order).
+            space: "scaled" ([−1, 1] min-max space) or "raw" (dataset units); None uses
+                ``config.phi_space``.
+
+        Returns:
+            float64 array (n,).
+        """
+        space = space if space is not None else self.config.phi_space
+        raw, scaled, recon = self._scaled_reconstruction(X)
+        if space == "scaled":
+            return np.mean((recon - scaled) ** 2, axis=1)
+        if space == "raw":
+            return np.mean((self.scaler_.inverse_transform(recon) - raw) ** 2, axis=1)
+        raise ValueError(f"space must be 'scaled' or 'raw', got {space!r}")
+
+    # ------------------------------------------------------------------------------- storage
+
+    def save(self, directory: Path | str) -> list[Path]:
+        """Write ``model.pt`` (state_dict), ``scaler.json`` and ``model.json``."""
+        import json
+
+        import torch
+
+        self._check_fitted()
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        weights = directory / "model.pt"
+        torch.save(self.networks_.state_dict(), weights)
+        scaler = directory / "scaler.json"
+        scaler.write_text(json.dumps(self.scaler_.to_dict(), indent=2) + "\n", encoding="utf-8")
+        meta = {
+            "kind": self.kind,
+            "plant": self.plant_id,
+            "features": list(self.features),
+            "architecture": self.architecture_,
+            "config": config_to_dict(self.config),
+            "random_state": self.random_state,
+            "phi_stats": self.phi_stats_,
+            "history": self.history_,
+            "versions": library_versions(torch=True),
+        }
+        return [weights, scaler, write_model_json(directory, meta)]
+
+    @classmethod
+    def load(
+        cls, directory: Path | str, *, plant: Any = None, features: Sequence[str] | None = None
+    ) -> AdversarialAutoencoder:
+        """Load a saved AAE (weights with ``weights_only=True``), refusing another plant/features.
+
+        Raises:
+            ArtifactError: Missing/corrupt files, another plant, other features.
+        """
+        import json
+
+        import torch
+
+        from hoflon_cli.learn.features import scaler_from_dict
+
+        directory = Path(directory)
+        meta = read_model_json(directory, cls.kind)
+        check_model_identity(meta, directory, plant=plant, checks={"features": features})
+        model = cls(
+            meta["features"],
+            meta["plant"],
+            config_from_dict(AAEConfig, meta["config"], f"{directory}/model.json"),
+            meta["random_state"],
+        )
+        try:
+            state = torch.load(directory / "model.pt", map_location="cpu", weights_only=True)
+            scaler = scaler_from_dict(json.loads((directory / "scaler.json").read_text("utf-8")))
+            networks = _build_networks(meta["architecture"])
+            networks.load_state_dict(state, strict=True)
+        except (OSError, RuntimeError, ValueError, KeyError) as err:
+            first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+            raise ArtifactError(f"cannot load AAE from '{directory}': {first}") from None
+        networks.eval()
+        model.architecture_ = meta["architecture"]
+        model.scaler_ = scaler
+        model.networks_ = networks
+        model.history_ = meta.get("history", {})
+        model.phi_stats_ = meta["phi_stats"]
+        model.n_features_in_ = len(model.features)
+        return model
+
+
+def _phi_stats(values: np.ndarray) -> dict[str, float]:
+    stats = {"mean": float(values.mean()), "max": float(values.max())}
+    for q in (50, 90, 95, 99):
+        stats[f"p{q}"] = float(np.percentile(values, q))
+    return stats
+
+
+# ------------------------------------------------------------------------------ training job
+
+
+def train_aae(
+    frame: pd.DataFrame,
+    spec: PlantLike,
+    config: AAEConfig | None = None,
+    seed: int = 0,
+    *,
+    progress: Progress | None = None,
+) -> tuple[AdversarialAutoencoder, dict[str, Any]]:
+    """Fit the AAE on all but the last runs; report the test MSE on the held-out runs.
+
+    Args:
+        frame: A dataset, rows grouped by run in step order.
+        spec: The plant spec (``id`` and the AAE feature lists are read).
+        config: AAE settings.
+        seed: Seed of the local torch generator.
+        progress: Per-epoch callback (see :meth:`AdversarialAutoencoder.fit`).
+
+    Returns:
+        (fitted model, metrics). Metrics: ``test_mse`` (scaled space, the paper's figure),
+        ``test_mse_raw``, ``train_mse``, ``train_mse_raw``, ``epochs_run``, final losses,
+        row/run counts, ``holdout_run_ids``, ``phi_train_p95_scaled``/``_raw``,
+        ``train_seconds``.
+    """
+    config = config if config is not None else AAEConfig()
+    if "run_id" not in frame.columns:
+        raise DatasetError("dataset has no column 'run_id'")
+    features = aae_feature_names(spec, config)
+    X = feature_matrix(frame, features)
+    run_ids = frame["run_id"].to_numpy()
+    split = split_runs(run_ids, config.holdout_runs, config.holdout_fraction)
+    fit_mask, val_mask = split.train, None
+    if config.patience > 0:
+        inner = split_runs(run_ids[split.train], config.validation_runs)
+        fit_mask = split.train.copy()
+        fit_mask[split.train] = inner.train
+        val_mask = split.train.copy()
+        val_mask[split.train] = inner.test
+    started = time.perf_counter()
+    model = AdversarialAutoencoder(features, spec.id, config, seed).fit(
+        X[fit_mask],
+        validation=X[val_mask] if val_mask is not None else None,
+        progress=progress,
+    )
+    seconds = time.perf_counter() - started
+    history = model.history_
+    metrics: dict[str, Any] = {
+        "test_mse": float(model.reconstruction_error(X[split.test], "scaled").mean()),
+        "test_mse_raw": float(model.reconstruction_error(X[split.test], "raw").mean()),
+        "train_mse": float(model.reconstruction_error(X[split.train], "scaled").mean()),
+        "train_mse_raw": float(model.reconstruction_error(X[split.train], "raw").mean()),
+        "epochs_run": history["epochs_run"],
+        "final_recon_loss": history["recon_loss"][-1] if history["recon_loss"] else None,
+        "final_adv_loss": history["adv_loss"][-1] if history["adv_loss"] else None,
+        "final_disc_loss": history["disc_loss"][-1] if history["disc_loss"] else None,
+        "n_train_rows": int(split.train.sum()),
+        "n_test_rows": int(split.test.sum()),
+        "n_train_runs": len(split.train_runs),
+        "n_test_runs": len(split.test_runs),
+        "holdout_run_ids": list(split.test_runs),
+        "features": list(features),
+        "phi_space": config.phi_space,
+        "phi_train_p95_scaled": model.phi_stats_["scaled"]["p95"],
+        "phi_train_p95_raw": model.phi_stats_["raw"]["p95"],
+        "train_seconds": seconds,
+    }
+    if "best_epoch" in history:
+        metrics["best_epoch"] = history["best_epoch"]
+    return model, metrics

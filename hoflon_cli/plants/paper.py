@@ -1,0 +1,317 @@
+"""Paper-machine grade change A -> D (Ko et al. 2003 identified LTI model).
+
+Description:
+    A discrete-time linear model of a paper machine from the headbox to the main dryer,
+    identified by Ko et al. (2003): 10 deviation states, 4 manipulated and 3 controlled
+    variables, 30 s sampling, no feedthrough. The task is a grade change from grade A
+    (64 g/m2, 7 % ash, 9 % moisture) to grade D (102 g/m2, 17 % ash, 9 % moisture)::
+
+        x_{k+1} = A x_k + B (u_phys,k - U_nom)
+        y_phys,k = (Y_nom + C x_k) * n_k,     n_k ~ U(0.97, 1.03) per output
+
+Action Space:
+    ``Box(-1, 1, (4,))``; ``u_s = 2 (u - u_min) / (u_max - u_min) - 1``.
+
+    | index | name | physical            | unit  | range      | nominal (scaled) |
+    |-------|------|---------------------|-------|------------|------------------|
+    | 0     | U1   | stock flow          | L/min | 300 - 600  | 450 (0)          |
+    | 1     | U2   | filler (clay) flow  | L/min | 0 - 200    | 100 (0)          |
+    | 2     | U3   | steam pressure      | bar   | 1 - 3      | 2 (0)            |
+    | 3     | U4   | machine speed       | m/min | 800 - 1000 | 950 (0.5)        |
+
+Observation Space:
+    Unbounded; relative deviation from grade A, ``y_s = (y - Y_nom) / Y_nom``.
+
+    | index | name | physical       | unit | Y_nom | set-point D (scaled) |
+    |-------|------|----------------|------|-------|----------------------|
+    | 0     | Y1   | basis weight   | g/m2 | 64    | 0.59375              |
+    | 1     | Y2   | ash content    | %    | 7     | 1.428571             |
+    | 2     | Y3   | moisture       | %    | 9     | 0                    |
+
+Reward:
+    With e = Y_sp - y_s (measured) and m_k = sum_i e_i^2:
+    ``r_k = alpha (-m_k + exp(-m_k / sigma^2)) + beta_p (m_{k-1} - m_k) - lambda ||du_k||^2``,
+    alpha = 10, sigma = 0.2, beta_p = 1, lambda = 0; no progress (and no move) term at k = 0.
+
+Starting State:
+    ``x_0 ~ U(-0.1, 0.1)^10`` (near grade A), drawn first from the episode's generator.
+
+Episode End:
+    Truncated after 250 steps (125 min). Never terminated.
+
+Version History:
+    * v1: initial version (A[4,4] = 0.6193 as in the authors' code).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from hoflon_cli.plants.base import Plant, PlantSpec, Signal, params_from_dict
+
+__all__ = [
+    "PAPER_SPEC",
+    "PaperParams",
+    "PaperMachine",
+    "A_MATRIX",
+    "B_MATRIX",
+    "C_MATRIX",
+    "U_MIN",
+    "U_MAX",
+    "U_NOMINAL",
+    "U_NOMINAL_SCALED",
+    "Y_NOMINAL",
+    "GRADES",
+    "paper_reward",
+]
+
+A_MATRIX = np.array(
+    [
+        [0.676, 0.349, -0.153, -2.462, -2.182, 0.735, -0.477, -1.326, 0.201, -0.199],
+        [-1.309, 2.494, -0.601, -10.70, -3.071, -0.850, -0.803, -3.458, 0.641, -0.372],
+        [0.941, -1.215, 1.472, 9.160, 4.575, -3.024, 1.526, 4.882, -1.176, 0.902],
+        [-0.305, 0.362, -0.132, -1.566, -0.493, -0.145, -0.079, -0.553, 0.151, -0.025],
+        [-0.043, 0.077, -0.029, -0.612, 0.6193, 0.449, 0.164, -0.017, -0.098, 0.035],
+        [-0.318, 0.358, -0.108, -2.318, 0.066, 0.193, -0.523, -0.131, 0.146, 0.064],
+        [-0.027, 0.071, -0.021, -0.491, 0.052, 0.398, 0.542, -0.111, 0.434, -0.060],
+        [0.179, -0.203, 0.024, 1.140, -0.029, -0.006, -0.046, -0.143, 0.162, 0.023],
+        [0.437, -0.511, 0.161, 3.481, 0.593, 0.311, -0.526, -0.215, 0.584, 0.220],
+        [0.420, -0.519, 0.174, 3.604, 0.577, 0.241, 0.102, 0.272, -0.462, 0.354],
+    ]
+)
+"""State matrix of Ko et al. (2003), as printed in the paper except A[4, 4] = 0.6193."""
+
+B_MATRIX = np.array(
+    [
+        [-5.15e-3, -1.977e-2, 7.755e-1, -1.381e-2],
+        [-1.938e-2, -5.644e-2, 3.630, -5.918e-2],
+        [-1.642e-2, 3.865e-2, -5.436e-1, 5.292e-2],
+        [-2.95e-3, -7.79e-3, 4.429e-1, -1.406e-2],
+        [7.13e-3, -8.50e-4, -6.990e-1, -4.00e-3],
+        [-1.25e-2, 3.40e-4, 8.226e-1, -1.156e-2],
+        [5.65e-3, 1.84e-3, -2.227e-1, -3.76e-3],
+        [7.23e-3, -1.536e-2, 9.547e-1, 4.46e-3],
+        [6.13e-3, 8.90e-4, 2.952e-1, 1.798e-2],
+        [1.09e-3, 4.58e-3, 4.471e-2, 1.986e-2],
+    ]
+)
+"""Input matrix (per physical input unit deviation from U_nom)."""
+
+C_MATRIX = np.array(
+    [
+        [-1.742, 0.390, 0.118, 2.347, -2.043, 1.614, -0.316, 0.125, 0.037, -0.141],
+        [-0.304, -0.088, -0.159, -0.141, -0.419, -0.070, 0.064, -0.355, -0.106, 0.132],
+        [-0.207, 0.189, 0.002, -2.854, -0.934, 0.275, -0.256, -0.822, 0.159, -0.186],
+    ]
+)
+"""Output matrix (physical output deviation per state)."""
+
+U_MIN = np.array([300.0, 0.0, 1.0, 800.0])
+"""Physical lower input limits [L/min, L/min, bar, m/min]."""
+U_MAX = np.array([600.0, 200.0, 3.0, 1000.0])
+"""Physical upper input limits."""
+U_NOMINAL = np.array([450.0, 100.0, 2.0, 950.0])
+"""Nominal (grade A) physical inputs."""
+U_NOMINAL_SCALED = np.array([0.0, 0.0, 0.0, 0.5])
+"""Nominal inputs in scaled units."""
+Y_NOMINAL = np.array([64.0, 7.0, 9.0])
+"""Grade A outputs [g/m2, %, %]."""
+
+GRADES: dict[str, tuple[float, float, float]] = {
+    "A": (64.0, 7.0, 9.0),
+    "B": (49.0, 7.0, 8.0),
+    "C": (78.0, 17.0, 9.0),
+    "D": (102.0, 17.0, 9.0),
+    "E": (63.0, 9.0, 9.0),
+    "F": (100.0, 17.0, 9.0),
+    "G": (78.5, 14.0, 9.0),
+}
+"""Paper grades (basis weight g/m2, ash %, moisture %) of Kao (2025)."""
+
+_SETPOINT_D = tuple(float(v) for v in (np.array(GRADES["D"]) - Y_NOMINAL) / Y_NOMINAL)
+
+
+def _input_signal(name: str, desc: str, unit: str, lo: float, hi: float) -> Signal:
+    return Signal(name, unit, desc, scale=(hi - lo) / 2, offset=(hi + lo) / 2, low=-1.0, high=1.0)
+
+
+def _output_signal(name: str, desc: str, unit: str, nominal: float) -> Signal:
+    return Signal(name, unit, desc, scale=nominal, offset=nominal)
+
+
+_OBS = (
+    _output_signal("Y1", "basis weight", "g/m2", 64.0),
+    _output_signal("Y2", "ash content", "%", 7.0),
+    _output_signal("Y3", "moisture content", "%", 9.0),
+)
+_ACT = (
+    _input_signal("U1", "stock flow", "L/min", 300.0, 600.0),
+    _input_signal("U2", "filler (clay) flow", "L/min", 0.0, 200.0),
+    _input_signal("U3", "steam pressure", "bar", 1.0, 3.0),
+    _input_signal("U4", "machine speed", "m/min", 800.0, 1000.0),
+)
+_DERIVED = (
+    Signal("e1", "g/m2", "basis-weight error (set-point minus measurement)", scale=64.0),
+    Signal("e2", "%", "ash-content error (set-point minus measurement)", scale=7.0),
+    Signal("e3", "%", "moisture error (set-point minus measurement)", scale=9.0),
+    Signal("err_metric", "-", "sum of squared scaled errors m_k"),
+    Signal("int1", "-", "integrated loop error of U1 (e1, anti-windup)"),
+    Signal("int2", "-", "integrated loop error of U2 (e2, anti-windup)"),
+    Signal("int3", "-", "integrated loop error of U3 (e3, anti-windup)"),
+    Signal("int4", "-", "integrated loop error of U4 (e1, anti-windup)"),
+    Signal("reward", "-", "reward r_k"),
+)
+_CRITIC = ("Y1", "Y2", "Y3", "e1", "e2", "e3", "int1", "int2", "int3", "int4")
+_CRITIC = _CRITIC + ("U1", "U2", "U3", "U4")
+
+PAPER_SPEC = PlantSpec(
+    id="paper-machine",
+    short="paper",
+    version=1,
+    title="Paper-machine grade change A -> D",
+    n_steps=250,
+    dt_seconds=30.0,
+    observations=_OBS,
+    actions=_ACT,
+    errors=("e1", "e2", "e3"),
+    tracked=("Y1", "Y2", "Y3"),
+    setpoint=_SETPOINT_D,
+    integrators=("int1", "int2", "int3", "int4"),
+    columns=(
+        "run_id",
+        "step",
+        "time_min",
+        "Y1",
+        "Y2",
+        "Y3",
+        "e1",
+        "e2",
+        "e3",
+        "err_metric",
+        "int1",
+        "int2",
+        "int3",
+        "int4",
+        "U1",
+        "U2",
+        "U3",
+        "U4",
+        "reward",
+    ),
+    critic_features=_CRITIC,
+    aae_features=_CRITIC,
+    aae_features_with_integrators=_CRITIC,
+    state_features=_CRITIC[:10],
+    derived=_DERIVED,
+)
+"""The paper machine's signal and column spec."""
+
+
+@dataclass(frozen=True)
+class PaperParams:
+    """Parameters of the paper-machine benchmark (defaults: SPEC 3)."""
+
+    x0_low: float = -0.1
+    """Lower bound of the uniform initial deviation state."""
+    x0_high: float = 0.1
+    """Upper bound of the uniform initial deviation state."""
+    noise_low: float = 0.97
+    """Lower bound of the multiplicative output noise."""
+    noise_high: float = 1.03
+    """Upper bound of the multiplicative output noise."""
+    alpha: float = 10.0
+    """Weight of the proximity bracket."""
+    sigma: float = 0.2
+    """Width of the proximity bump exp(-m / sigma^2)."""
+    beta_p: float = 1.0
+    """Weight of the progress term m_{k-1} - m_k."""
+    move_penalty: float = 0.0
+    """lambda of the move penalty ||du||^2 (the authors used 0)."""
+
+
+def _matvec(mat: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """(n, rows) = x @ mat.T, summed column by column in a fixed order.
+
+    BLAS may pick a different summation order for different batch sizes; this loop keeps an
+    episode's numbers bit-identical whatever the batch size.
+    """
+    out = np.zeros((x.shape[0], mat.shape[0]))
+    for j in range(mat.shape[1]):
+        out = out + x[:, j : j + 1] * mat[:, j]
+    return out
+
+
+def paper_reward(
+    m: np.ndarray,
+    m_prev: np.ndarray | None,
+    du: np.ndarray | None,
+    params: PaperParams,
+) -> np.ndarray:
+    """``r = alpha (-m + exp(-m / sigma^2)) + beta_p (m_prev - m) - lambda ||du||^2``.
+
+    ``m_prev``/``du`` None (k = 0) drop the progress and move terms.
+    """
+    r = params.alpha * (-m + np.exp(-m / (params.sigma * params.sigma)))
+    if m_prev is not None:
+        r = r + params.beta_p * (m_prev - m)
+    if du is not None and params.move_penalty != 0.0:
+        squares = du[:, 0] * du[:, 0]
+        for j in range(1, du.shape[1]):
+            squares = squares + du[:, j] * du[:, j]
+        r = r - params.move_penalty * squares
+    return r
+
+
+class PaperMachine(Plant):
+    """The paper-machine grade change A -> D (see the module docstring)."""
+
+    spec = PAPER_SPEC
+
+    def __init__(self, params: PaperParams | None = None, *, n_steps: int | None = None) -> None:
+        super().__init__(params or PaperParams(), n_steps=n_steps)
+
+    @classmethod
+    def from_dict(cls, values: dict | None = None, *, n_steps: int | None = None) -> PaperMachine:
+        """Build from a dict of :class:`PaperParams` fields (PlantError on unknown keys)."""
+        return cls(params_from_dict(PaperParams, "paper", values), n_steps=n_steps)
+
+    def initial_state(self, rngs: Sequence[np.random.Generator]) -> np.ndarray:
+        """Draw ``x0 = rng.uniform(x0_low, x0_high, 10)`` from each generator (first draw)."""
+        p = self.params
+        return np.stack([rng.uniform(p.x0_low, p.x0_high, 10) for rng in rngs])
+
+    def state_to_observation(self, x: np.ndarray) -> np.ndarray:
+        """Noise-free scaled outputs ``C x / Y_nom``."""
+        y_phys = Y_NOMINAL + _matvec(C_MATRIX, x)
+        return (y_phys - Y_NOMINAL) / Y_NOMINAL
+
+    def measure(self, x: np.ndarray, rngs: Sequence[np.random.Generator]) -> np.ndarray:
+        """``y_s = ((Y_nom + C x) * n - Y_nom) / Y_nom`` with ``n = rng.uniform(.97, 1.03, 3)``."""
+        p = self.params
+        noise = np.stack([rng.uniform(p.noise_low, p.noise_high, 3) for rng in rngs])
+        y_phys = (Y_NOMINAL + _matvec(C_MATRIX, x)) * noise
+        return (y_phys - Y_NOMINAL) / Y_NOMINAL
+
+    def transition(self, x: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        """``x_{k+1} = A x_k + B (u_phys - U_nom)``."""
+        u_phys = U_MIN + 0.5 * (U_MAX - U_MIN) * (actions + 1.0)
+        return _matvec(A_MATRIX, x) + _matvec(B_MATRIX, u_phys - U_NOMINAL)
+
+    def metric(self, observations: np.ndarray) -> np.ndarray:
+        """``m_k = e1^2 + e2^2 + e3^2`` with ``e = Y_sp - y_s``."""
+        e = np.asarray(self.spec.setpoint) - observations
+        return e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1] + e[:, 2] * e[:, 2]
+
+    def reward(
+        self,
+        metric: np.ndarray,
+        prev_metric: np.ndarray | None,
+        actions: np.ndarray,
+        prev_actions: np.ndarray | None,
+    ) -> np.ndarray:
+        """SPEC 3.4 reward; see :func:`paper_reward`."""
+        du = None if prev_actions is None else actions - prev_actions
+        return paper_reward(metric, prev_metric, du, self.params)
