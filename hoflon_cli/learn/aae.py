@@ -135,7 +135,9 @@ def architecture(variant: str, n_features: int, latent_dim: int = 4) -> dict[str
             "encoder": _mlp_spec(
                 [n_features, 64, 32, latent_dim], "leaky_relu", 0.1, True, "linear"
             ),
-            "decoder": _mlp_spec([latent_dim, 32, 64, n_features], "leaky_relu", 0.1, False, "tanh"),
+            "decoder": _mlp_spec(
+                [latent_dim, 32, 64, n_features], "leaky_relu", 0.1, False, "tanh"
+            ),
             "discriminator": _mlp_spec([latent_dim, 32, 16, 1], "leaky_relu", 0.2, False, "linear"),
             "adversary": "wgan-gp",
         }
@@ -166,9 +168,7 @@ def _build_mlp(spec: dict[str, Any]) -> torch.nn.Sequential:
         if i < len(sizes) - 2:
             if spec["batch_norm"]:
                 layers.append(nn.BatchNorm1d(n_out))
-            layers.append(
-                nn.Tanh() if spec["hidden"] == "tanh" else nn.LeakyReLU(spec["slope"])
-            )
+            layers.append(nn.Tanh() if spec["hidden"] == "tanh" else nn.LeakyReLU(spec["slope"]))
     if spec["output"] == "tanh":
         layers.append(nn.Tanh())
     return nn.Sequential(*layers)
@@ -307,7 +307,10 @@ class AdversarialAutoencoder:
         networks.eval()
         self.networks_ = networks
         self.n_features_in_ = len(self.features)
-        self.phi_stats_ = {space: _phi_stats(self.reconstruction_error(train, space)) for space in ("scaled", "raw")}
+        self.phi_stats_ = {
+            space: _phi_stats(self.reconstruction_error(train, space))
+            for space in ("scaled", "raw")
+        }
         return self
 
     def _train(

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
@@ -363,7 +363,5 @@ def train_critic(
         rng = np.random.default_rng(seed)
         test_rows = rng.random(len(X)) < 0.2
         leaky = QCritic(features, spec.id, config, seed).fit(X[~test_rows], returns[~test_rows])
-        metrics["r2_random_rows_leaky"] = r2_score(
-            returns[test_rows], leaky.predict(X[test_rows])
-        )
+        metrics["r2_random_rows_leaky"] = r2_score(returns[test_rows], leaky.predict(X[test_rows]))
     return critic, metrics

@@ -124,15 +124,25 @@ def critic_surface_figure(
     mesh = ax.pcolormesh(x, y, q, shading="auto", cmap="viridis")
     fig.colorbar(mesh, ax=ax, label="Q̂ (discounted return)")
     best = np.unravel_index(int(np.argmax(q)), q.shape)
-    ax.plot(x[best[1]], y[best[0]], marker="*", color="white", markersize=14, linestyle="none",
-            markeredgecolor="black", label="grid argmax Q̂")
+    ax.plot(
+        x[best[1]],
+        y[best[0]],
+        marker="*",
+        color="white",
+        markersize=14,
+        linestyle="none",
+        markeredgecolor="black",
+        label="grid argmax Q̂",
+    )
     if data_actions is not None and len(data_actions):
         data_actions = np.asarray(data_actions, dtype=np.float64)
-        lo0, lo1 = _apply(action_names[0], data_actions[:, 0].min(), transforms), _apply(
-            action_names[1], data_actions[:, 1].min(), transforms
+        lo0, lo1 = (
+            _apply(action_names[0], data_actions[:, 0].min(), transforms),
+            _apply(action_names[1], data_actions[:, 1].min(), transforms),
         )
-        hi0, hi1 = _apply(action_names[0], data_actions[:, 0].max(), transforms), _apply(
-            action_names[1], data_actions[:, 1].max(), transforms
+        hi0, hi1 = (
+            _apply(action_names[0], data_actions[:, 0].max(), transforms),
+            _apply(action_names[1], data_actions[:, 1].max(), transforms),
         )
         ax.add_patch(
             Rectangle(
@@ -150,7 +160,10 @@ def critic_surface_figure(
         ax.plot(
             _apply(action_names[0], np.asarray(state[action_names[0]]), transforms),
             _apply(action_names[1], np.asarray(state[action_names[1]]), transforms),
-            marker="o", color="red", linestyle="none", label="state's logged action",
+            marker="o",
+            color="red",
+            linestyle="none",
+            label="state's logged action",
         )
     ax.set_xlabel(_label(action_names[0], units))
     ax.set_ylabel(_label(action_names[1], units))
@@ -186,15 +199,23 @@ def reconstruction_figure(
     features = list(aae.features)
     original = run[features].to_numpy(dtype=np.float64)
     recon = aae.reconstruct(original)
-    time = run[time_column].to_numpy(dtype=np.float64) if time_column in run else np.arange(len(run))
+    time = (
+        run[time_column].to_numpy(dtype=np.float64) if time_column in run else np.arange(len(run))
+    )
     n_rows = -(-len(features) // n_cols)
     fig = Figure(figsize=(4.0 * n_cols, 2.6 * n_rows), layout="constrained")
     axes = fig.subplots(n_rows, n_cols, squeeze=False)
     for i, name in enumerate(features):
         ax = axes[i // n_cols][i % n_cols]
         ax.plot(time, _apply(name, original[:, i], transforms), color="black", lw=1.2, label="data")
-        ax.plot(time, _apply(name, recon[:, i], transforms), color="tab:orange", lw=1.2,
-                linestyle="--", label="AAE reconstruction")
+        ax.plot(
+            time,
+            _apply(name, recon[:, i], transforms),
+            color="tab:orange",
+            lw=1.2,
+            linestyle="--",
+            label="AAE reconstruction",
+        )
         ax.set_ylabel(_label(name, units))
         ax.set_xlabel(_label(time_column, units))
     for j in range(len(features), n_rows * n_cols):

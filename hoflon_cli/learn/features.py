@@ -338,8 +338,7 @@ def check_model_identity(
             continue
         if list(meta.get(key, [])) != list(expected):
             raise ArtifactError(
-                f"model in '{directory}' was trained on {key} {meta.get(key)}, "
-                f"not {list(expected)}"
+                f"model in '{directory}' was trained on {key} {meta.get(key)}, not {list(expected)}"
             )
     saved = meta.get("versions", {})
     current = library_versions(torch="torch" in saved)

@@ -237,9 +237,7 @@ class IQLPolicyModel:
             nonlocal stage
             booster = None
             for round_index in range(cfg.n_irls):
-                weights = (
-                    None if v_pred is None else expectile_weights(q_values - v_pred, cfg.tau)
-                )
+                weights = None if v_pred is None else expectile_weights(q_values - v_pred, cfg.tau)
                 stage += 1
                 booster = fit_booster(
                     S, q_values, cfg.v, seed=self._seed(stage), weights=weights, **common
@@ -285,7 +283,9 @@ class IQLPolicyModel:
             "advantage_std": float(advantage.std()),
             "weight_mean": float(weights.mean()),
             "weight_at_max_fraction": float(np.mean(weights >= cfg.w_max)),
-            "effective_sample_fraction": float(weights.sum() ** 2 / (len(weights) * (weights**2).sum())),
+            "effective_sample_fraction": float(
+                weights.sum() ** 2 / (len(weights) * (weights**2).sum())
+            ),
             "v_mean": float(v_pred.mean()),
             "q_mean": float(q_values.mean()),
         }

@@ -259,8 +259,12 @@ def build_manifest(
 
 
 def write_manifest(directory: Path, manifest: dict[str, Any]) -> Path:
-    """Write ``manifest.json`` into ``directory`` (strict JSON, fsync'ed, read-only)."""
+    """Write ``manifest.json`` into the still-private ``directory`` (replacing an earlier try's).
+
+    The file is strict JSON (no NaN), fsync'ed, and made read-only.
+    """
     path = directory / MANIFEST_FILE
+    path.unlink(missing_ok=True)
     text = json.dumps(manifest, indent=2, sort_keys=False, allow_nan=False) + "\n"
     with open(path, "x", encoding="utf-8") as handle:
         handle.write(text)

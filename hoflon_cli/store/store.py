@@ -20,7 +20,9 @@ once its owner is dead or it is old.
 
 from __future__ import annotations
 
+import builtins
 import contextlib
+import errno
 import fcntl
 import json
 import os
@@ -76,6 +78,7 @@ _TEMP_DIR = ".tmp"
 _TAGS_FILE = "tags.json"
 _HIGHWATER_FILE = ".highwater"
 _LOCK_FILE = ".lock"
+_MAX_CLAIM_ATTEMPTS = 1000
 # short names of the known plants, used when hoflon_cli.plants is not importable
 _PLANT_ALIASES = {"poly": "polymerization-cstr", "paper": "paper-machine"}
 
@@ -605,26 +608,39 @@ class ArtifactStore:
         extra = to_jsonable(writer.extra, "extra")
         try:
             with self._locked(plant, kind) as folder:
-                existing = max(self._slots(plant, kind), default=0)
-                version = max(existing, self._highwater(plant, kind)) + 1
-                manifest = build_manifest(
-                    plant=plant,
-                    kind=kind,
-                    version=version,
-                    config=writer.config,
-                    seed=writer.seed,
-                    parents=writer.parents,
-                    metrics=metrics,
-                    extra=extra,
-                    files=files,
-                    hoflon_version=__version__,
+                version = max(
+                    max(self._slots(plant, kind), default=0), self._highwater(plant, kind)
                 )
-                write_manifest(path, manifest)
-                slot = self._slot(plant, kind, version)
-                # rename(2) is atomic; the lock guarantees the slot is free
-                os.rename(path, slot)
+                for _ in range(_MAX_CLAIM_ATTEMPTS):
+                    version += 1
+                    manifest = build_manifest(
+                        plant=plant,
+                        kind=kind,
+                        version=version,
+                        config=writer.config,
+                        seed=writer.seed,
+                        parents=writer.parents,
+                        metrics=metrics,
+                        extra=extra,
+                        files=files,
+                        hoflon_version=__version__,
+                    )
+                    write_manifest(path, manifest)
+                    slot = self._slot(plant, kind, version)
+                    try:
+                        # rename(2) is atomic and refuses a non-empty target; the lock already
+                        # keeps writers apart, this also holds where flock is a no-op (some NFS)
+                        os.rename(path, slot)
+                        break
+                    except OSError as err:
+                        if err.errno not in (errno.ENOTEMPTY, errno.EEXIST):
+                            raise
+                else:
+                    raise StoreError(f"could not claim a version slot for {where}")
                 _fsync_dir(folder)
-                _write_json_atomic(folder / _HIGHWATER_FILE, version)
+                _write_json_atomic(
+                    folder / _HIGHWATER_FILE, max(version, self._highwater(plant, kind))
+                )
         except PermissionError:
             raise StoreError(
                 f"store {self.display_root} is not writable (permission denied)"
@@ -694,8 +710,8 @@ class ArtifactStore:
             return max(versions, default=None)
         match = _VERSION_SELECTOR.match(selector)
         if match:
-            version = int(match.group(1))
-            return version if version in versions else None
+            number = int(match.group(1))
+            return number if number in versions else None
         if not TAG_PATTERN.match(selector):
             return None
         version = self.tags(kind, plant).get(selector)
@@ -830,7 +846,7 @@ class ArtifactStore:
         """True when the store holds no committed artifact at all."""
         return not any(self._versions(p, k) for p, k in self._combos())
 
-    def children(self, ref: str | Artifact) -> list[str]:
+    def children(self, ref: str | Artifact) -> builtins.list[str]:
         """Ids of the artifacts that list ``ref`` (an id or Artifact) among their parents."""
         target = ref.id if isinstance(ref, Artifact) else str(ref)
         return [a.id for a in self.list() if target in a.parents]
@@ -964,7 +980,7 @@ class ArtifactStore:
 
     def verify(
         self, ref: str | None = None, kind: str | None = None, plant: str | None = None
-    ) -> list[VerifyResult]:
+    ) -> builtins.list[VerifyResult]:
         """Check one artifact (``ref``) or every artifact and tag of the store.
 
         Without ``ref``, ``kind``/``plant`` narrow the scope; incomplete version slots and tags
