@@ -568,3 +568,8 @@ def test_gc_removes_old_temp_dirs_and_dangling_tags(store: ArtifactStore) -> Non
         writer.path.mkdir()  # let the block finish normally
     assert store.tags("dataset", POLY) == {"old": 1}
     assert all(r.ok for r in store.verify())
+    # a tags file half-written by a process that died (pid 999999999 is never alive)
+    half = store.root / POLY / "dataset" / ".tags.json.999999999.0badc0de.tmp"
+    half.write_text('{"be')
+    assert store.gc().removed_temp == [f"{POLY}/dataset/{half.name}"]
+    assert not half.exists() and store.tags("dataset", POLY) == {"old": 1}

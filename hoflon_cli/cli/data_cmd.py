@@ -153,7 +153,9 @@ def generate_data(
         raise HoflonError(f"--jobs must be at least 1, got {jobs}")
     store = open_store(ctx)
     if tag is not None:
-        store.check_tag_name(tag)
+        from hoflon_cli.store import check_tag_name
+
+        check_tag_name(tag)
     with progress_bar(f"{spec.short}: generating", total=runs) as advance:
         generated = generate_dataset(spec, runs, seed, jobs=jobs, progress=advance)
     per_run = episode_metrics(generated.frame, spec)

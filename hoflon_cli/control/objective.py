@@ -30,6 +30,8 @@ __all__ = [
     "ObjectiveTerms",
     "objective_terms",
     "FeatureLayout",
+    "FeatureRows",
+    "model_features",
     "Objective",
     "StepProblem",
 ]
@@ -173,30 +175,78 @@ class FeatureLayout:
         self.n_actions = spec.n_actions
         self.action_columns = np.array([c for c, _ in self._columns["action"]], dtype=np.int64)
         self.action_sources = np.array([i for _, i in self._columns["action"]], dtype=np.int64)
+        self.integrator_columns = np.array(
+            [c for c, _ in self._columns["integrator"]], dtype=np.int64
+        )
+        self.integrator_sources = np.array(
+            [i for _, i in self._columns["integrator"]], dtype=np.int64
+        )
+        self.low = spec.action_low
+        self.high = spec.action_high
 
     def base(
-        self, observations: np.ndarray, errors: np.ndarray, integrators: np.ndarray
-    ) -> np.ndarray:
-        """(n, n_features) rows with the state part filled in and the action columns zero."""
+        self,
+        observations: np.ndarray,
+        errors: np.ndarray,
+        integrators: np.ndarray,
+        held: np.ndarray | None = None,
+    ) -> FeatureRows:
+        """Step k's state part of the rows of N episodes (the action columns come later).
+
+        Args:
+            observations: (n, n_obs) measurements y_k.
+            errors: (n, n_err) errors e_k.
+            integrators: (n, n_int) I_k after an unheld update at step k (dataset row k when
+                the action is inside the box).
+            held: (n, n_int) I_k when the update is held (= I_{k−1}), used for the integrator
+                of any candidate whose action sits on a bound; None means never held.
+        """
         n = len(observations)
         rows = np.zeros((n, self.n_features), dtype=np.float64)
         arrays = {"observation": observations, "error": errors, "integrator": integrators}
         for key, array in arrays.items():
             for column, index in self._columns[key]:
                 rows[:, column] = array[:, index]
-        return rows
+        held_rows = None
+        if held is not None and len(self.integrator_columns):
+            held_rows = np.asarray(held, dtype=np.float64)[:, self.integrator_sources]
+        return FeatureRows(rows, held_rows)
 
-    def with_actions(self, base: np.ndarray, candidates: np.ndarray) -> np.ndarray:
-        """Rows for every candidate: (n·m, n_features) from base (n, f) and candidates (n, m, d).
+    def with_actions(self, base: FeatureRows, candidates: np.ndarray) -> np.ndarray:
+        """Rows for every candidate: (n·m, n_features) from base (n rows) and candidates (n, m, d).
 
-        Rows are episode-major: episode i's candidates occupy rows i·m … i·m + m − 1.
+        Rows are episode-major: episode i's candidates occupy rows i·m … i·m + m − 1. Integrator
+        i belongs to action i (SPEC: integrator i drives action i): for a candidate whose action
+        i sits on (or beyond) a bound, integrator i takes its held value, as in the dataset.
         """
         n, m, _ = candidates.shape
-        rows = np.repeat(base, m, axis=0)
+        rows = np.repeat(base.rows, m, axis=0)
+        flat = candidates.reshape(n * m, -1)
         if len(self.action_columns):
-            flat = candidates.reshape(n * m, -1)
             rows[:, self.action_columns] = flat[:, self.action_sources]
+        if base.held is not None:
+            owner = flat[:, self.integrator_sources]
+            low = self.low[self.integrator_sources]
+            high = self.high[self.integrator_sources]
+            on_bound = (owner <= low) | (owner >= high)
+            held = np.repeat(base.held, m, axis=0)
+            columns = self.integrator_columns
+            rows[:, columns] = np.where(on_bound, held, rows[:, columns])
         return rows
+
+
+@dataclass(frozen=True)
+class FeatureRows:
+    """The state part of one step's model rows for N episodes."""
+
+    rows: np.ndarray
+    """(n, n_features) rows with unheld integrators and zero actions."""
+    held: np.ndarray | None
+    """(n, n_integrator_columns) held integrator values, or None (never held)."""
+
+    def take(self, episodes: Any) -> FeatureRows:
+        """The rows of some episodes."""
+        return FeatureRows(self.rows[episodes], None if self.held is None else self.held[episodes])
 
 
 def model_features(model: Any, default: Sequence[str]) -> tuple[str, ...]:
@@ -253,20 +303,22 @@ class Objective:
         integrators: np.ndarray,
         previous: np.ndarray,
         weights: np.ndarray,
+        held: np.ndarray | None = None,
     ) -> StepProblem:
         """Fix step k's states for N episodes.
 
         Args:
             observations: (n, n_obs) measurements y_k.
             errors: (n, n_err) errors e_k.
-            integrators: (n, n_int) integrators I_k (as in dataset row k).
+            integrators: (n, n_int) I_k after an unheld update at step k.
             previous: (n, n_act) a_{k−1}.
             weights: (n, 3) per-episode [w_Q, w_AE, w_dU].
+            held: (n, n_int) I_k if held (I_{k−1}); used for candidates on a bound.
         """
         return StepProblem(
             self,
-            self.critic_layout.base(observations, errors, integrators),
-            self.aae_layout.base(observations, errors, integrators),
+            self.critic_layout.base(observations, errors, integrators, held),
+            self.aae_layout.base(observations, errors, integrators, held),
             np.asarray(previous, dtype=np.float64),
             np.asarray(weights, dtype=np.float64),
         )
@@ -286,8 +338,8 @@ class StepProblem:
     def __init__(
         self,
         objective: Objective,
-        critic_base: np.ndarray,
-        aae_base: np.ndarray,
+        critic_base: FeatureRows,
+        aae_base: FeatureRows,
         previous: np.ndarray,
         weights: np.ndarray,
     ) -> None:
@@ -332,10 +384,10 @@ class StepProblem:
         objective = self.objective
         candidate = np.asarray(action, dtype=np.float64).reshape(1, 1, -1)
         q_hat = objective.q_hat(
-            objective.critic_layout.with_actions(self._critic_base[episode : episode + 1], candidate)
+            objective.critic_layout.with_actions(self._critic_base.take([episode]), candidate)
         )
         phi = objective.phi_lat(
-            objective.aae_layout.with_actions(self._aae_base[episode : episode + 1], candidate)
+            objective.aae_layout.with_actions(self._aae_base.take([episode]), candidate)
         )
         self.n_rows += 1
         self.n_calls += 1
@@ -349,8 +401,8 @@ class StepProblem:
         """The same step restricted to some episodes (shares the call counters' meaning)."""
         return StepProblem(
             self.objective,
-            self._critic_base[episodes],
-            self._aae_base[episodes],
+            self._critic_base.take(episodes),
+            self._aae_base.take(episodes),
             self.previous[episodes],
             self.weights[episodes],
         )

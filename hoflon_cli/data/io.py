@@ -223,7 +223,7 @@ def load_dataset(store: ArtifactStore, ref: str, spec: PlantSpec) -> LoadedDatas
     if ref.endswith(".parquet") or (candidate.exists() and candidate.is_file()):
         frame, metadata = read_dataset(candidate, spec)
         return LoadedDataset(frame, metadata, None, str(candidate))
-    if store.latest("dataset", spec.id) is None and ref == "latest":
+    if ref == "latest" and store.latest("dataset", spec.id, verify=False) is None:
         from hoflon_cli.errors import StoreError
 
         raise StoreError(

@@ -25,6 +25,7 @@ count and deterministic algorithms, so a seed gives identical weights on a CPU.
 from __future__ import annotations
 
 import copy
+import pickle
 import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -521,7 +522,14 @@ class AdversarialAutoencoder:
             scaler = scaler_from_dict(json.loads((directory / "scaler.json").read_text("utf-8")))
             networks = _build_networks(meta["architecture"])
             networks.load_state_dict(state, strict=True)
-        except (OSError, RuntimeError, ValueError, KeyError) as err:
+        except (
+            OSError,
+            RuntimeError,
+            ValueError,
+            KeyError,
+            EOFError,
+            pickle.UnpicklingError,
+        ) as err:
             first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
             raise ArtifactError(f"cannot load AAE from '{directory}': {first}") from None
         networks.eval()

@@ -213,10 +213,11 @@ class PolyParams:
     """rtol of the solve_ivp integrators ("bdf", "radau")."""
     ivp_atol: float = 1e-8
     """atol of the solve_ivp integrators (scaled state)."""
-    rtol: float = 1e-9
+    rtol: float = 1e-8
     """Relative tolerance of the extrapolation integrator."""
-    atol: tuple[float, float, float, float, float] = (1e-9, 1e-11, 1e-19, 1e-9, 1e-9)
-    """Absolute tolerances of the extrapolation integrator on scaled [M, I, R, P, T]."""
+    atol: tuple[float, float, float, float, float] = (1e-8, 1e-10, 1e-14, 1e-8, 1e-8)
+    """Absolute tolerances of the extrapolation integrator on scaled [M, I, R, P, T] (R is
+    ~1e-8 scaled, so 1e-14 asks for ~1e-6 relative on the radicals)."""
     order: int = 5
     """Extrapolation columns (order of accuracy) of the extrapolation integrator."""
     first_step: float = 60.0

@@ -79,6 +79,7 @@ _TAGS_FILE = "tags.json"
 _HIGHWATER_FILE = ".highwater"
 _LOCK_FILE = ".lock"
 _MAX_CLAIM_ATTEMPTS = 1000
+_JSON_TEMP_PATTERN = re.compile(r"^\..+\.(\d+)\.[0-9a-f]{8}\.tmp$")
 # short names of the known plants, used when hoflon_cli.plants is not importable
 _PLANT_ALIASES = {"poly": "polymerization-cstr", "paper": "paper-machine"}
 
@@ -934,8 +935,9 @@ class ArtifactStore:
     def gc(self, *, max_age_seconds: float = DEFAULT_GC_MAX_AGE_SECONDS) -> GcResult:
         """Remove abandoned temporary directories and tags that point at missing versions.
 
-        A temporary directory is abandoned when the process that made it (on this host) is dead,
-        or when nothing in it changed for ``max_age_seconds``.
+        A temporary directory (or a half-written tags/high-water file) is abandoned when the
+        process that made it (on this host) is dead, or when nothing in it changed for
+        ``max_age_seconds``.
         """
         removed_temp: list[str] = []
         kept_temp: list[str] = []
@@ -965,6 +967,16 @@ class ArtifactStore:
                     kept_temp.append(entry.name)
         removed_tags: list[str] = []
         for plant, kind in self._combos():
+            # half-written tags/high-water files of a writer killed inside _write_json_atomic
+            for entry in sorted(self._kind_dir(plant, kind).iterdir()):
+                match = _JSON_TEMP_PATTERN.match(entry.name)
+                if match is None:
+                    continue
+                with contextlib.suppress(FileNotFoundError):
+                    too_old = now - entry.lstat().st_mtime > max_age_seconds
+                    if too_old or not _pid_alive(int(match.group(1))):
+                        entry.unlink()
+                        removed_temp.append(f"{plant}/{kind}/{entry.name}")
             tags = self.tags(kind, plant)
             versions = self._versions(plant, kind)
             if all(v in versions for v in tags.values()):
