@@ -115,7 +115,8 @@ def simulate(
     def render() -> None:
         rows = [(f"final {k}", f"{v['value']:.4g} {v['unit']}") for k, v in finals.items()]
         rows.append(("cumulative reward", f"{result['cumulative_reward']:.1f}"))
-        rows += [(f"RMSE {name} (scaled)", f"{v:.4f}") for name, v in result["rmse"].items()]
+        tracked = dict(zip(spec.errors, spec.tracked, strict=True))
+        rows += [(f"RMSE e({tracked[n]}) (scaled)", f"{v:.4f}") for n, v in result["rmse"].items()]
         for key in ("out", "plot"):
             if key in result:
                 rows.append((key, result[key]))

@@ -20,9 +20,14 @@ __all__ = ["train_critic", "train_aae", "train_iql"]
 
 PLANT = typer.Option(..., "--plant", "-p", help="Plant: poly or paper (or the long ids).")
 DATASET = typer.Option(
-    "latest", "--dataset", "-d", help="Dataset: latest, vN, a tag, an artifact id, or a .parquet file."
+    "latest",
+    "--dataset",
+    "-d",
+    help="Dataset: latest, vN, a tag, an artifact id, or a .parquet file.",
 )
-CONFIG = typer.Option(None, "--config", "-c", help="TOML file whose [section] overrides the defaults.")
+CONFIG = typer.Option(
+    None, "--config", "-c", help="TOML file whose [section] overrides the defaults."
+)
 SEED = typer.Option(0, "--seed", help="Training seed (same seed, same model).")
 PROFILE = typer.Option(
     None, "--profile", help="Named settings overlay, e.g. 'small' for a seconds-long toy training."
@@ -31,8 +36,8 @@ PROFILE = typer.Option(
 
 def _physical(spec: Any) -> tuple[dict[str, str], dict[str, Callable[[Any], Any]]]:
     """Units and dataset->physical transforms for figure axes, from the plant's signal spec."""
-    units = {s.name: s.unit for s in spec.signals()}
-    transforms = {s.name: s.to_physical for s in spec.signals()}
+    units = {s.name: s.unit for s in spec.signals}
+    transforms = {s.name: s.to_physical for s in spec.signals}
     units["time_min"] = "min"
     return units, transforms
 

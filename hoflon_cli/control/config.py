@@ -39,22 +39,28 @@ class Weights:
 class BatchedSolverConfig:
     """The fast solver: batched candidate scans with shrinking local refinement.
 
-    Every evaluation round scores one batch of candidates for all lockstep episodes with one
-    critic prediction and one AAE pass. Radii are fractions of each action's box width.
+    Every round scores one batch of candidates for all lockstep episodes with one critic
+    prediction and one AAE pass. Distances are fractions of each action's box width.
     """
 
-    global_points: int = 64
-    """Candidates spread over the whole box (a fixed low-discrepancy set)."""
-    local_radii: tuple[float, ...] = (0.2, 0.04, 0.008)
-    """Half-widths of the local candidate sets around the warm start (fractions of the box)."""
-    local_points: int = 24
-    """Candidates per local radius (besides the warm start itself)."""
-    refine_rounds: int = 2
-    """Rounds of local refinement around the best candidate so far."""
-    refine_points: int = 24
-    """Candidates per refinement round."""
-    refine_shrink: float = 0.5
-    """Radius factor applied to the winner's neighbourhood at each refinement round."""
+    global_points: int = 48
+    """Candidates spread over the whole box in round 0 (a fixed low-discrepancy set)."""
+    line_radius: float = 0.25
+    """Largest single-action move of the round-0 line scans through the warm start."""
+    line_steps: int = 6
+    """Moves per direction and action in a line scan: radius·2^−t for t = 0 … line_steps−1."""
+    cloud_radii: tuple[float, ...] = (0.1, 0.02)
+    """Half-widths of the round-0 clouds of joint moves around the warm start."""
+    cloud_points: int = 16
+    """Candidates per round-0 cloud."""
+    refine_rounds: int = 5
+    """Rounds of refinement around the best candidate so far."""
+    refine_line_steps: int = 3
+    """Moves per direction and action in a refinement line scan."""
+    refine_shrink: float = 0.25
+    """Factor applied to an action's line radius after a round without improvement along it."""
+    refine_cloud_points: int = 4
+    """Joint moves per refinement round (within the current line radii)."""
     pattern_seed: int = 0
     """Seed of the fixed candidate pattern (the pattern is the same at every step)."""
 
@@ -135,8 +141,12 @@ class ControlConfig:
         unknown = [m for m in self.portfolio.methods if m not in ("nelder-mead", "powell", "direct")]
         if unknown:
             raise ConfigError(f"unknown portfolio method '{unknown[0]}' in [control.portfolio]")
-        if self.batched.global_points < 0 or self.batched.local_points < 0:
-            raise ConfigError("batched solver point counts must not be negative")
+        b = self.batched
+        counts = (b.global_points, b.line_steps, b.refine_line_steps, b.cloud_points, b.refine_rounds)
+        if min(counts) < 0:
+            raise ConfigError("batched solver counts must not be negative")
+        if b.refine_cloud_points < 0 or not 0 < b.refine_shrink <= 1 or b.line_radius <= 0:
+            raise ConfigError("batched solver needs refine_shrink in (0, 1] and line_radius > 0")
 
     @property
     def transient(self) -> Weights:

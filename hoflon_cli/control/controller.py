@@ -64,9 +64,9 @@ STEP_LOG_COLUMNS = (
 
 def loop_features_for(spec: PlantSpec) -> Any:
     """A fresh LoopFeatures of the plant (the builder the dataset's PI policy uses)."""
-    from hoflon_cli.policies import loop_features
+    from hoflon_cli.policies import make_loop_features
 
-    return loop_features(spec)
+    return make_loop_features(spec)
 
 
 def initial_action(spec: PlantSpec, config: ControlConfig) -> np.ndarray:

@@ -22,7 +22,14 @@ import numpy as np
 from hoflon_cli.control.config import BatchedSolverConfig, ControlConfig, PortfolioConfig
 from hoflon_cli.control.objective import ObjectiveTerms, StepProblem
 
-__all__ = ["SolveResult", "BatchedSolver", "PortfolioSolver", "make_solver", "unit_pattern"]
+__all__ = [
+    "SolveResult",
+    "BatchedSolver",
+    "PortfolioSolver",
+    "make_solver",
+    "unit_pattern",
+    "line_pattern",
+]
 
 
 @dataclass(frozen=True)
@@ -37,32 +44,43 @@ class SolveResult:
     """(n,) objective evaluations spent on each episode."""
 
 
-def unit_pattern(n_points: int, dim: int, seed: int, *, axes: bool = True) -> np.ndarray:
-    """A fixed set of ``n_points`` offsets in [−1, 1]^dim.
-
-    The first 2·dim points are the axis moves ±e_j (when ``axes`` and there is room): an XGBoost
-    critic is piecewise constant along each action, so moving one action alone matters. The
-    rest is a scrambled Halton sequence (deterministic for ``seed``).
-    """
+def unit_pattern(n_points: int, dim: int, seed: int) -> np.ndarray:
+    """A fixed scrambled Halton set of ``n_points`` offsets in [−1, 1]^dim (deterministic)."""
     from scipy.stats import qmc
 
     if n_points <= 0:
         return np.zeros((0, dim))
-    parts = []
-    n_axes = 0
-    if axes and n_points >= 2 * dim:
-        eye = np.eye(dim)
-        parts.append(np.concatenate([eye, -eye]))
-        n_axes = 2 * dim
-    rest = n_points - n_axes
-    if rest > 0:
-        halton = qmc.Halton(dim, scramble=True, seed=np.random.default_rng(seed))
-        parts.append(2.0 * halton.random(rest) - 1.0)
-    return np.concatenate(parts)
+    halton = qmc.Halton(dim, scramble=True, seed=np.random.default_rng(seed))
+    return 2.0 * halton.random(n_points) - 1.0
+
+
+def line_pattern(dim: int, steps: int) -> np.ndarray:
+    """Single-action moves ±2^−t·e_j, t = 0 … steps−1, shape (2·dim·steps, dim).
+
+    Row order: action j, then step size t, then sign (+ before −). A tree-ensemble critic is
+    piecewise constant with steps aligned to the axes, so moving one action alone at several
+    scales — a batched version of Powell's coordinate line searches — finds narrow plateaus.
+    """
+    moves = np.zeros((dim, steps, 2, dim))
+    for j in range(dim):
+        for t in range(steps):
+            moves[j, t, 0, j] = 2.0**-t
+            moves[j, t, 1, j] = -(2.0**-t)
+    return moves.reshape(dim * steps * 2, dim)
 
 
 class BatchedSolver:
-    """Batched multi-scale candidate search with shrinking local refinement.
+    """Batched multi-scale candidate search with per-action adaptive refinement.
+
+    Round 0 scores, for every episode at once: the warm start, a fixed global set, the warm
+    start with one action pushed onto each bound, multi-scale line scans through the warm start
+    (each action moved alone by ``line_radius``·2^−t, t = 0 … line_steps−1) and clouds of joint
+    moves. Each refinement round re-centres on the best candidate so far and scores the combined
+    move (the sum of the previous round's best improving single-action moves), line scans with
+    per-action radii, and a small cloud. An action's radius becomes twice its last improving
+    move, or shrinks by ``refine_shrink`` when no move along it improved — so each action finds
+    its own scale (poly: u_Tc needs ~1e−3, u_I ~1e−2). Ties keep the earlier candidate, so the
+    warm start wins when nothing is better.
 
     Args:
         config: Candidate counts, radii and refinement settings.
@@ -79,91 +97,106 @@ class BatchedSolver:
         dim = len(self.low)
         self.dim = dim
         seed = config.pattern_seed
-        g = config.global_points
-        self._global = self.low + self.width * (unit_pattern(g, dim, seed, axes=False) + 1) / 2
-        self._global_spacing = 1.0 / max(g, 1) ** (1.0 / dim)
-        # one pattern per local radius (distinct Halton streams), one per refinement round
-        self._local = [
-            unit_pattern(config.local_points, dim, seed + 1 + i) for i in range(len(config.local_radii))
+        self._global = self.low + self.width * (unit_pattern(config.global_points, dim, seed) + 1) / 2
+        self._line = line_pattern(dim, config.line_steps)
+        self._refine_line = line_pattern(dim, config.refine_line_steps)
+        self._clouds = [
+            radius * unit_pattern(config.cloud_points, dim, seed + 1 + i)
+            for i, radius in enumerate(config.cloud_radii)
         ]
-        self._local_spacing = [
-            2.0 * r / max(config.local_points, 1) ** (1.0 / dim) for r in config.local_radii
-        ]
-        self._refine = [
-            unit_pattern(config.refine_points, dim, seed + 101 + j)
-            for j in range(config.refine_rounds)
+        self._refine_clouds = [
+            unit_pattern(config.refine_cloud_points, dim, seed + 101 + r)
+            for r in range(config.refine_rounds)
         ]
 
     @property
     def rows_per_step(self) -> int:
         """Candidates scored per episode and step."""
         c = self.config
-        return (
-            1
-            + c.global_points
-            + 2 * self.dim
-            + c.local_points * len(c.local_radii)
-            + c.refine_points * c.refine_rounds
-        )
+        first = 1 + c.global_points + 2 * self.dim + len(self._line) + sum(map(len, self._clouds))
+        return first + c.refine_rounds * (1 + len(self._refine_line) + c.refine_cloud_points)
 
-    def _first_round(self, start: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Round-0 candidates (n, m, d) and their neighbourhood spacing (m,) in box fractions."""
+    @staticmethod
+    def _best_moves(
+        pattern: np.ndarray, values: np.ndarray, reference: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Each action's best single-action move of a line scan and whether it improves.
+
+        Args:
+            pattern: (2·d·steps, d) unit moves (``line_pattern`` order).
+            values: (n, 2·d·steps) objective at the scan.
+            reference: (n,) the value to beat.
+
+        Returns:
+            (n, d) unit move size along each action (0 where none improves) and the (n, d) mask.
+        """
+        n = len(values)
+        dim = pattern.shape[1]
+        per_action = values.reshape(n, dim, -1)
+        index = np.argmax(per_action, axis=2)
+        best = np.take_along_axis(per_action, index[:, :, None], axis=2)[:, :, 0]
+        improves = best > reference[:, None]
+        units = pattern.reshape(dim, -1, dim)[np.arange(dim)[None, :], index]  # (n, d, d)
+        size = np.einsum("ndd->nd", units)  # move of action j along itself
+        return np.where(improves, size, 0.0), improves
+
+    def solve(self, problem: StepProblem, start: np.ndarray) -> SolveResult:
+        """Best candidate per episode (the earliest on ties; the warm start comes first).
+
+        Args:
+            problem: One step's objective for n episodes.
+            start: (n, n_act) warm starts (a_{k−1}).
+        """
+        start = np.clip(np.asarray(start, dtype=np.float64), self.low, self.high)
         n, dim = start.shape
-        parts = [start[:, None, :]]
-        spacing = [min(self._local_spacing, default=self._global_spacing)]
-        if len(self._global):
-            parts.append(np.broadcast_to(self._global, (n, *self._global.shape)))
-            spacing += [self._global_spacing] * len(self._global)
-        # the warm start with one action pushed onto each of its bounds
+        rows = np.arange(n)
+        config = self.config
+        radius = np.tile(config.line_radius * self.width, (n, 1))  # per episode and action
+
+        # round 0: global set, bound moves, line scans and clouds around the warm start
         bounds = np.repeat(start[:, None, :], 2 * dim, axis=1)
         for j in range(dim):
             bounds[:, j, j] = self.low[j]
             bounds[:, dim + j, j] = self.high[j]
-        parts.append(bounds)
-        spacing += [spacing[0]] * (2 * dim)
-        for radius, pattern, gap in zip(
-            self.config.local_radii, self._local, self._local_spacing, strict=True
-        ):
-            parts.append(start[:, None, :] + radius * self.width * pattern[None, :, :])
-            spacing += [gap] * len(pattern)
+        parts = [start[:, None, :], np.broadcast_to(self._global, (n, *self._global.shape)), bounds]
+        line_at = 1 + len(self._global) + 2 * dim
+        parts.append(start[:, None, :] + radius[:, None, :] * self._line[None])
+        parts += [start[:, None, :] + self.width * cloud[None] for cloud in self._clouds]
         candidates = np.clip(np.concatenate(parts, axis=1), self.low, self.high)
-        return candidates, np.asarray(spacing, dtype=np.float64)
-
-    def solve(self, problem: StepProblem, start: np.ndarray) -> SolveResult:
-        """Best candidate per episode (first one on ties; the warm start comes first).
-
-        Args:
-            problem: One step's objective for n episodes.
-            start: (n, n_act) warm starts (a_{k−1}), inside the bounds.
-        """
-        start = np.clip(np.asarray(start, dtype=np.float64), self.low, self.high)
-        n = len(start)
-        rows = np.arange(n)
-        candidates, spacing = self._first_round(start)
         terms = problem.evaluate(candidates)
         total = terms.total
-        best = np.argmax(total, axis=1)
-        best_action = candidates[rows, best]
-        best_value = total[rows, best]
-        best_terms = terms.take((rows, best))
-        best_spacing = spacing[best]
+        index = np.argmax(total, axis=1)
+        best_action = candidates[rows, index]
+        best_value = total[rows, index]
+        best_terms = terms.take((rows, index))
+        moves, improves = self._best_moves(
+            self._line, total[:, line_at : line_at + len(self._line)], total[:, 0]
+        )
+        combined = start + radius * moves
+        radius = np.where(improves, 2.0 * np.abs(radius * moves), radius * config.refine_shrink)
         n_evaluations = np.full(n, candidates.shape[1], dtype=np.int64)
-        for pattern in self._refine:
-            radius = best_spacing[:, None, None] * self.width
-            candidates = np.clip(
-                best_action[:, None, :] + radius * pattern[None, :, :], self.low, self.high
-            )
+
+        for cloud in self._refine_clouds:
+            centre = best_action
+            parts = [
+                combined[:, None, :],
+                centre[:, None, :] + radius[:, None, :] * self._refine_line[None],
+                centre[:, None, :] + radius[:, None, :] * cloud[None],
+            ]
+            candidates = np.clip(np.concatenate(parts, axis=1), self.low, self.high)
             terms = problem.evaluate(candidates)
             total = terms.total
+            moves, improves = self._best_moves(
+                self._refine_line, total[:, 1 : 1 + len(self._refine_line)], best_value
+            )
+            combined = centre + radius * moves
+            radius = np.where(improves, 2.0 * np.abs(radius * moves), radius * config.refine_shrink)
             index = np.argmax(total, axis=1)
             value = total[rows, index]
             better = value > best_value
             best_action = np.where(better[:, None], candidates[rows, index], best_action)
             best_value = np.where(better, value, best_value)
-            round_terms = terms.take((rows, index))
-            best_terms = _select(better, round_terms, best_terms)
-            # shrink either way: a failed round means the optimum is closer than the radius
-            best_spacing = best_spacing * self.config.refine_shrink
+            best_terms = _select(better, terms.take((rows, index)), best_terms)
             n_evaluations += candidates.shape[1]
         return SolveResult(best_action, best_terms, n_evaluations)
 

@@ -45,6 +45,8 @@ class PlantLike(Protocol):
     """What the trainers read from a plant spec (``hoflon_cli.plants.base.PlantSpec``)."""
 
     id: str
+    actions: tuple[Any, ...]
+    """Action signals (objects with ``.name``) or names, in order."""
     critic_features: tuple[str, ...]
     aae_features: tuple[str, ...]
     aae_features_with_integrators: tuple[str, ...]
@@ -245,10 +247,11 @@ class StandardScaler:
 
 def scaler_from_dict(data: dict[str, Any]) -> MinMaxScaler | StandardScaler:
     """Rebuild a scaler written by ``to_dict`` (dispatch on its ``kind``)."""
-    kinds = {MinMaxScaler.kind: MinMaxScaler, StandardScaler.kind: StandardScaler}
-    if data.get("kind") not in kinds:
-        raise ArtifactError(f"unknown scaler kind {data.get('kind')!r}")
-    return kinds[data["kind"]].from_dict(data)
+    if data.get("kind") == MinMaxScaler.kind:
+        return MinMaxScaler.from_dict(data)
+    if data.get("kind") == StandardScaler.kind:
+        return StandardScaler.from_dict(data)
+    raise ArtifactError(f"unknown scaler kind {data.get('kind')!r}")
 
 
 # ------------------------------------------------------------------------------- model files
@@ -303,6 +306,9 @@ def read_model_json(directory: Path | str, kind: str) -> dict[str, Any]:
             f"'{path}' has model schema version {meta.get('schema_version')!r}; "
             f"this hoflon reads version {MODEL_SCHEMA_VERSION}"
         )
+    for key in ("plant", "features", "config", "random_state", "versions"):
+        if key not in meta:
+            raise ArtifactError(f"'{path}' has no '{key}' entry")
     return meta
 
 

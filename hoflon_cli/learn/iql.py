@@ -224,7 +224,6 @@ class IQLPolicyModel:
         rewards = np.asarray(rewards, dtype=np.float64)
         run_ids = np.asarray(run_ids)
         SA = np.hstack([S, A])
-        common = {"tree_method": cfg.tree_method, "n_jobs": cfg.n_jobs}
         stage = 0
 
         def report(name: str) -> None:
@@ -240,7 +239,13 @@ class IQLPolicyModel:
                 weights = None if v_pred is None else expectile_weights(q_values - v_pred, cfg.tau)
                 stage += 1
                 booster = fit_booster(
-                    S, q_values, cfg.v, seed=self._seed(stage), weights=weights, **common
+                    S,
+                    q_values,
+                    cfg.v,
+                    seed=self._seed(stage),
+                    weights=weights,
+                    tree_method=cfg.tree_method,
+                    n_jobs=cfg.n_jobs,
                 )
                 v_pred = booster_predict(booster, S)
                 report(f"{label} irls {round_index + 1}")
@@ -256,7 +261,14 @@ class IQLPolicyModel:
             _, v_pred = fit_v(q_values, v_pred, f"V pass {outer}")
             targets = rewards + cfg.gamma * next_in_run(v_pred, run_ids, fill=0.0)
             stage += 1
-            q_booster = fit_booster(SA, targets, cfg.q, seed=self._seed(stage), **common)
+            q_booster = fit_booster(
+                SA,
+                targets,
+                cfg.q,
+                seed=self._seed(stage),
+                tree_method=cfg.tree_method,
+                n_jobs=cfg.n_jobs,
+            )
             q_values = booster_predict(q_booster, SA)
             report(f"Q pass {outer}")
         v_booster, v_pred = fit_v(q_values, v_pred, "V final")
@@ -269,7 +281,13 @@ class IQLPolicyModel:
             stage += 1
             policies.append(
                 fit_booster(
-                    S, A[:, j], cfg.policy, seed=self._seed(stage), weights=weights, **common
+                    S,
+                    A[:, j],
+                    cfg.policy,
+                    seed=self._seed(stage),
+                    weights=weights,
+                    tree_method=cfg.tree_method,
+                    n_jobs=cfg.n_jobs,
                 )
             )
             report(f"policy {name}")

@@ -357,6 +357,11 @@ class EpisodeBatch:
         self._prev_metric: np.ndarray | None = None
         self._prev_actions: np.ndarray | None = None
 
+    @property
+    def last_actions(self) -> np.ndarray | None:
+        """(n, n_act) the validated actions of the last step (None before the first)."""
+        return self._prev_actions
+
     def reset_state(self) -> np.ndarray:
         """Draw/set the true initial states; returns a copy of them (n, n_x)."""
         self.x = self.plant.initial_state(self.rngs)

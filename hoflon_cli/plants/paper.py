@@ -164,8 +164,10 @@ _DERIVED = (
     Signal("int4", "-", "integrated loop error of U4 (e1, anti-windup)"),
     Signal("reward", "-", "reward r_k"),
 )
-_CRITIC = ("Y1", "Y2", "Y3", "e1", "e2", "e3", "int1", "int2", "int3", "int4")
-_CRITIC = _CRITIC + ("U1", "U2", "U3", "U4")
+_CRITIC: tuple[str, ...] = (
+    *("Y1", "Y2", "Y3", "e1", "e2", "e3"),
+    *("int1", "int2", "int3", "int4", "U1", "U2", "U3", "U4"),
+)
 
 PAPER_SPEC = PlantSpec(
     id="paper-machine",

@@ -286,7 +286,7 @@ def jacobian(t: float, x: np.ndarray, u: np.ndarray, params: PolyParams) -> np.n
         [
             [-dil - k_p * r, zero, -k_p * m, zero, -dk_p * r * m],
             [zero, -dil - k_d, zero, zero, -dk_d * i],
-            [zero + 2.0 * k_d / p.mw_initiator, zero, -4.0 * k_t * r, zero, 2.0 * dk_d * i / p.mw_initiator - 2.0 * dk_t * r * r],
+            [zero, zero + 2.0 * k_d / p.mw_initiator, -4.0 * k_t * r, zero, 2.0 * dk_d * i / p.mw_initiator - 2.0 * dk_t * r * r],
             [k_p * r, zero, k_p * m, zero - dil, dk_p * r * m],
             [heat * k_p * r, zero, heat * k_p * m, zero, heat * dk_p * r * m - p.ua / (p.density * p.heat_capacity * p.volume) - dil],
         ]
@@ -463,7 +463,7 @@ def _integrate_extrapolation(
 ) -> np.ndarray:
     """Integrate n scaled states (n, 5) over ``duration`` seconds with per-episode step control."""
     n = xs.shape[0]
-    x_all = [np.ascontiguousarray(xs[:, c]) for c in range(5)]
+    x_all = [np.array(xs[:, c], dtype=float, copy=True) for c in range(5)]  # never a view
     t = np.zeros(n)
     h = np.full(n, float(p.first_step))
     done = np.zeros(n, dtype=bool)

@@ -1,33 +1,112 @@
 """Figures in physical units, derived from the plant's signal spec (never ad-hoc scaling).
 
 Every function takes frames in the dataset's scaled units and converts with
-``Signal.to_physical``, so a unit or range lives in exactly one place (SPEC 8.4).
+``Signal.to_physical``, so a unit or range lives in exactly one place (SPEC 8.4). Figures are
+built with matplotlib's object API (``matplotlib.figure.Figure``, Agg rendering): no pyplot
+state, nothing to close, safe to call from any thread.
+
+- :func:`trajectory_figure`: controlled variables with set-points (top row) and manipulated
+  variables (bottom row) of a few episodes, optionally over many thin background episodes;
+- :func:`rmse_boxplot_figure`: tracking RMSE per strategy, one panel per controlled variable,
+  in physical units with the scaled units (the paper's table) on the right-hand axis;
+- :func:`reward_boxplot_figure`: cumulative reward per strategy with a reference line;
+- :func:`save_figure`: PNG with deterministic metadata.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
 
 if TYPE_CHECKING:
+    from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
-    from hoflon_cli.plants.base import PlantSpec
+    from hoflon_cli.plants.base import PlantSpec, Signal
 
-__all__ = ["trajectory_figure", "save_figure"]
+__all__ = [
+    "STRATEGY_COLORS",
+    "DEFAULT_DPI",
+    "strategy_color",
+    "difference_to_physical",
+    "trajectory_figure",
+    "rmse_boxplot_figure",
+    "reward_boxplot_figure",
+    "save_figure",
+]
+
+DEFAULT_DPI = 100
+"""Resolution of saved figures (kept modest: reports embed every figure)."""
+
+STRATEGY_COLORS: dict[str, str] = {
+    "historical": "0.25",
+    "iql": "tab:orange",
+    "hoflon": "tab:blue",
+    "pi": "tab:green",
+}
+"""One colour per strategy, shared by every figure of a report."""
+
+_EXTRA_COLORS = ("tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan", "tab:red")
 
 
-def _pyplot():
-    import matplotlib
+def strategy_color(strategy: str, index: int = 0) -> str:
+    """The colour of ``strategy``; strategies without one cycle through spare colours."""
+    return STRATEGY_COLORS.get(strategy, _EXTRA_COLORS[index % len(_EXTRA_COLORS)])
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    return plt
+def _new_figure(width: float, height: float) -> Figure:
+    from matplotlib.figure import Figure
+
+    return Figure(figsize=(width, height))
+
+
+def difference_to_physical(signal: Signal, values: Any) -> np.ndarray:
+    """Map a scaled *difference* (an error, an RMSE) to physical units.
+
+    ``to_physical(x) - to_physical(0) = scale * x``: the offset cancels, whatever it is.
+    """
+    return np.asarray(signal.to_physical(values) - signal.to_physical(0.0), dtype=float)
+
+
+def _difference_to_scaled(signal: Signal, values: Any) -> np.ndarray:
+    return np.asarray(signal.to_scaled(values) - signal.to_scaled(0.0), dtype=float)
+
+
+def _time_axis(spec: PlantSpec, frame: pd.DataFrame) -> np.ndarray:
+    """Start of each row's interval, k·dt (SPEC 1: y_k is measured then and a_k held after it).
+
+    ``time_min`` marks the interval's end, (k+1)·dt; plotting y_k there would shift every
+    measurement one step late.
+    """
+    minutes = frame["step"].to_numpy(dtype=float) * (spec.dt_seconds / 60.0)
+    return minutes / 60.0 if spec.dt_seconds >= 600 else minutes
+
+
+def _time_step(spec: PlantSpec) -> float:
+    minutes = spec.dt_seconds / 60.0
+    return minutes / 60.0 if spec.dt_seconds >= 600 else minutes
+
+
+def _time_label(spec: PlantSpec) -> str:
+    return "time [h]" if spec.dt_seconds >= 600 else "time [min]"
+
+
+def _draw_background(
+    ax: Axes, spec: PlantSpec, background: pd.DataFrame, signal: Signal, label: str | None
+) -> None:
+    from matplotlib.collections import LineCollection
+
+    segments = [
+        np.column_stack([_time_axis(spec, block), signal.to_physical(block[signal.name])])
+        for _, block in background.groupby("run_id", sort=True)
+    ]
+    lines = LineCollection(segments, colors="0.72", linewidths=0.5, alpha=0.6, label=label)
+    ax.add_collection(lines)
+    ax.autoscale_view()
 
 
 def trajectory_figure(
@@ -36,6 +115,8 @@ def trajectory_figure(
     *,
     title: str,
     background: pd.DataFrame | None = None,
+    background_label: str | None = None,
+    styles: Mapping[str, Mapping[str, Any]] | None = None,
 ) -> Figure:
     """Controlled variables with set-points (top row) and manipulated variables (bottom row).
 
@@ -45,31 +126,35 @@ def trajectory_figure(
         title: Figure title.
         background: Optional frame of many episodes drawn thin and grey (e.g. the historical
             runs), keyed by ``run_id``.
+        background_label: Legend entry for the background episodes.
+        styles: Optional matplotlib line keywords per episode label (colour, width, style).
     """
-    plt = _pyplot()
     n_cols = max(len(spec.tracked), len(spec.actions))
-    fig, axes = plt.subplots(2, n_cols, figsize=(4.2 * n_cols, 6.5), squeeze=False)
+    fig = _new_figure(4.2 * n_cols, 7.0)
+    axes = fig.subplots(2, n_cols, squeeze=False)
     signals = [
         (0, i, spec.signal(name), spec.setpoint[i]) for i, name in enumerate(spec.tracked)
     ] + [(1, i, signal, None) for i, signal in enumerate(spec.actions)]
     for row, col, signal, setpoint in signals:
         ax = axes[row][col]
         if background is not None:
-            for _, block in background.groupby("run_id"):
-                ax.plot(
-                    _time_axis(spec, block),
-                    signal.to_physical(block[signal.name].to_numpy()),
-                    color="0.7",
-                    lw=0.5,
-                    alpha=0.5,
-                )
+            first = row == 0 and col == 0
+            _draw_background(ax, spec, background, signal, background_label if first else None)
         for label, frame in episodes:
+            style = {"lw": 1.4, **dict((styles or {}).get(label, {}))}
+            time = _time_axis(spec, frame)
+            values = signal.to_physical(frame[signal.name].to_numpy())
+            if row == 1 and len(time):
+                # a_k is held over [k·dt, (k+1)·dt): steps from each row's time, and the last
+                # action drawn to the end of its interval
+                time = np.append(time, time[-1] + _time_step(spec))
+                values = np.append(values, values[-1])
             ax.plot(
-                _time_axis(spec, frame),
-                signal.to_physical(frame[signal.name].to_numpy()),
-                lw=1.4,
+                time,
+                values,
                 label=label,
                 drawstyle="steps-post" if row == 1 else "default",
+                **style,
             )
         if setpoint is not None:
             ax.axhline(
@@ -79,7 +164,7 @@ def trajectory_figure(
                 lw=1,
                 label="set-point",
             )
-        ax.set_title(signal.description or signal.name, fontsize=10)
+        ax.set_title(f"{signal.description or signal.name} ({signal.name})", fontsize=10)
         ax.set_ylabel(f"{signal.name} [{signal.unit}]")
         ax.set_xlabel(_time_label(spec))
         ax.grid(alpha=0.3)
@@ -88,25 +173,107 @@ def trajectory_figure(
         for col in range(used, n_cols):
             axes[row][col].set_visible(False)
     handles, labels = axes[0][0].get_legend_handles_labels()
+    bottom = 0.0
     if handles:
-        fig.legend(handles, labels, loc="upper right", fontsize=8)
+        n_legend_cols = min(len(handles), 3 if n_cols <= 2 else 4)
+        n_legend_rows = -(-len(handles) // n_legend_cols)
+        bottom = 0.02 + 0.035 * n_legend_rows
+        fig.legend(handles, labels, loc="lower center", ncol=n_legend_cols, fontsize=8)
     fig.suptitle(title)
-    fig.tight_layout(rect=(0, 0, 0.92, 0.95))
+    fig.tight_layout(rect=(0, bottom, 1, 0.96))
     return fig
 
 
-def _time_axis(spec: PlantSpec, frame: pd.DataFrame) -> np.ndarray:
-    minutes = frame["time_min"].to_numpy(dtype=float)
-    return minutes / 60.0 if spec.dt_seconds >= 600 else minutes
+def _boxplot(
+    ax: Axes, groups: Sequence[tuple[str, str, np.ndarray]], values_map: Any = None
+) -> None:
+    """Draw one box per (label, strategy, values) group, coloured by strategy."""
+    data = [values_map(v) if values_map else v for _, _, v in groups]
+    parts = ax.boxplot(data, widths=0.6, patch_artist=True, showfliers=True)
+    ax.set_xticks(range(1, len(groups) + 1), [label for label, _, _ in groups])
+    for i, (patch, (_, strategy, _)) in enumerate(zip(parts["boxes"], groups, strict=True)):
+        patch.set_facecolor(strategy_color(strategy, i))
+        patch.set_alpha(0.45)
+    for median in parts["medians"]:
+        median.set_color("k")
+    ax.tick_params(axis="x", labelsize=8, labelrotation=15)
+    ax.grid(alpha=0.3, axis="y")
 
 
-def _time_label(spec: PlantSpec) -> str:
-    return "time [h]" if spec.dt_seconds >= 600 else "time [min]"
+def rmse_boxplot_figure(
+    spec: PlantSpec,
+    groups: Sequence[tuple[str, str, pd.DataFrame]],
+    *,
+    title: str,
+) -> Figure:
+    """Tracking RMSE per strategy, one panel per controlled variable, in physical units.
+
+    The RMSE of a scaled error maps to physical units by the error signal's scale
+    (:func:`difference_to_physical`); the right-hand axis shows the scaled value of the table.
+
+    Args:
+        spec: The plant spec (errors, tracked variables, error signals with units).
+        groups: (label, strategy, per-episode frame with ``rmse_<error>`` columns) per box.
+        title: Figure title.
+    """
+    n = len(spec.errors)
+    fig = _new_figure(max(4.0, 1.1 * len(groups) + 1.6) * n, 4.2)
+    axes = fig.subplots(1, n, squeeze=False)[0]
+    for ax, error, tracked in zip(axes, spec.errors, spec.tracked, strict=True):
+        signal = spec.signal(error)
+        column = f"rmse_{error}"
+        boxes = [
+            (label, strategy, frame[column].to_numpy(dtype=float))
+            for label, strategy, frame in groups
+        ]
+        _boxplot(ax, boxes, values_map=lambda v, s=signal: difference_to_physical(s, v))
+        ax.set_title(f"{spec.signal(tracked).description} ({tracked})", fontsize=10)
+        ax.set_ylabel(f"RMSE of e({tracked}) [{signal.unit}]")
+        right = ax.secondary_yaxis(
+            "right",
+            functions=(
+                lambda y, s=signal: _difference_to_scaled(s, y),
+                lambda x, s=signal: difference_to_physical(s, x),
+            ),
+        )
+        right.set_ylabel(f"RMSE of e({tracked}) [scaled]", fontsize=8)
+    fig.suptitle(title)
+    fig.tight_layout(rect=(0, 0, 1, 0.94))
+    return fig
 
 
-def save_figure(fig: Figure, path: Path) -> Path:
-    """Save as PNG (deterministic metadata) and close the figure."""
-    plt = _pyplot()
-    fig.savefig(path, dpi=110, metadata={"Software": None})
-    plt.close(fig)
+def reward_boxplot_figure(
+    groups: Sequence[tuple[str, str, pd.DataFrame]],
+    *,
+    title: str,
+    reference: tuple[str, float] | None = None,
+) -> Figure:
+    """Cumulative (undiscounted) reward per strategy.
+
+    Args:
+        groups: (label, strategy, per-episode frame with ``cumulative_reward``) per box.
+        title: Figure title.
+        reference: Optional (label, value) drawn as a dashed horizontal line (e.g. the best
+            historical run).
+    """
+    fig = _new_figure(max(4.5, 1.2 * len(groups) + 2.0), 4.2)
+    ax = fig.subplots()
+    boxes = [
+        (label, strategy, frame["cumulative_reward"].to_numpy(dtype=float))
+        for label, strategy, frame in groups
+    ]
+    _boxplot(ax, boxes)
+    if reference is not None:
+        ax.axhline(reference[1], color="tab:red", ls="--", lw=1, label=reference[0])
+        ax.legend(fontsize=8, loc="best")
+    ax.set_ylabel("cumulative reward [-]")
+    ax.set_title(title, fontsize=11)
+    fig.tight_layout()
+    return fig
+
+
+def save_figure(fig: Figure, path: Path, dpi: int = DEFAULT_DPI) -> Path:
+    """Save as PNG with deterministic metadata (no software/date stamp)."""
+    path = Path(path)
+    fig.savefig(path, dpi=dpi, metadata={"Software": None})
     return path

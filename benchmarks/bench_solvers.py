@@ -1,0 +1,226 @@
+"""Decision-time solvers: latency and objective of the portfolio vs the batched solver (JSON).
+
+For each plant: generate a dataset with ``generate_dataset``, train (or load) a critic and an
+AAE, draw recorded states (dataset rows with their a_{k−1}), and solve each state alone with
+both solvers (per-step latency, as a controller of one plant would see it). Both chosen actions
+are then re-scored in one call so the objective values are comparable; the report gives the
+latency percentiles, their ratio, and the fraction of states where the batched objective is at
+least the portfolio's minus 1e-9. It also times the batched solver on all states in one
+lockstep batch (the amortised cost per episode-step in closed-loop evaluation) and the
+critic's prediction cost per row.
+
+Usage::
+
+    .venv/bin/python benchmarks/bench_solvers.py --plant poly --models /tmp/models/poly
+    .venv/bin/python benchmarks/bench_solvers.py --plant paper --small --n-states 50
+
+``--models DIR`` expects ``DIR/data.parquet``, ``DIR/critic`` and ``DIR/aae`` (as written by
+``QCritic.save``/``AdversarialAutoencoder.save``); without it the models are trained here with
+the package defaults (``--small``: the learn library's small profile).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+
+def _models(plant: str, models: Path | None, small: bool, n_runs: int) -> tuple[Any, Any, Any, str]:
+    import pandas as pd
+
+    from hoflon_cli.config import load_config
+    from hoflon_cli.data.generate import generate_dataset
+    from hoflon_cli.learn.aae import AAEConfig, AdversarialAutoencoder, train_aae
+    from hoflon_cli.learn.critic import CriticConfig, QCritic, train_critic
+    from hoflon_cli.plants.registry import get_plant_spec
+
+    spec = get_plant_spec(plant)
+    if models is not None:
+        frame = pd.read_parquet(models / "data.parquet")
+        critic = QCritic.load(models / "critic", plant=spec)
+        aae = AdversarialAutoencoder.load(models / "aae", plant=spec)
+        return frame, critic, aae, f"loaded from {models}"
+    frame = generate_dataset(plant, n_runs, seed=0).frame
+    profile = "small" if small else None
+    critic, _ = train_critic(frame, spec, load_config(CriticConfig, plant, "critic", profile=profile))
+    aae, _ = train_aae(frame, spec, load_config(AAEConfig, plant, "aae", profile=profile))
+    return frame, critic, aae, "small profile" if small else "package defaults"
+
+
+def _states(frame: Any, spec: Any, n_states: int, initial: np.ndarray, seed: int) -> dict:
+    """Recorded states: row k's observation/errors/integrators, row k−1's integrators/action."""
+    rng = np.random.default_rng(seed)
+    index = np.sort(rng.choice(len(frame), size=n_states, replace=False))
+    steps = frame["step"].to_numpy()[index]
+    prev = np.maximum(index - 1, 0)
+    first = steps == 0
+
+    def cols(names: Any, rows: np.ndarray) -> np.ndarray:
+        return frame[list(names)].to_numpy(dtype=np.float64)[rows]
+
+    held = np.where(first[:, None], 0.0, cols(spec.integrators, prev))
+    # row k's integrators are the unheld ones only where the logged action is inside the box
+    observations = cols(spec.observation_names, index)
+    errors = cols(spec.errors, index)
+    from hoflon_cli.policies import make_loop_features
+
+    features = make_loop_features(spec, n_states)
+    features.integral = held * features.dataset_divisor
+    features.advance(errors)
+    return {
+        "observations": observations,
+        "errors": errors,
+        "advanced": features.integrators,
+        "held": held,
+        "previous": np.where(first[:, None], initial, cols(spec.action_names, prev)),
+    }
+
+
+def _percentiles(values: list[float]) -> dict[str, float]:
+    array = np.asarray(values)
+    return {
+        "p50_ms": float(np.percentile(array, 50)),
+        "p95_ms": float(np.percentile(array, 95)),
+        "mean_ms": float(array.mean()),
+        "max_ms": float(array.max()),
+    }
+
+
+def bench(plant: str, config: Any, frame: Any, critic: Any, aae: Any, n_states: int) -> dict:
+    """Latency and objective of both solvers on ``n_states`` recorded states."""
+    from hoflon_cli.control.controller import initial_action, objective_scales
+    from hoflon_cli.control.objective import Objective
+    from hoflon_cli.control.solvers import BatchedSolver, PortfolioSolver
+    from hoflon_cli.plants.registry import get_plant_spec
+
+    spec = get_plant_spec(plant)
+    scales = objective_scales(critic, aae, config)
+    objective = Objective(spec, critic, aae, phi_space=config.phi_space, scales=scales)
+    states = _states(frame, spec, n_states, initial_action(spec, config), seed=1)
+    t = config.transient
+    weights = np.tile([t.w_q, t.w_ae, t.w_du], (n_states, 1))
+    batched = BatchedSolver(config.batched, spec.action_low, spec.action_high)
+    portfolio = PortfolioSolver(config.portfolio, spec.action_low, spec.action_high)
+
+    def problem(rows: Any) -> Any:
+        return objective.problem(
+            states["observations"][rows],
+            states["errors"][rows],
+            states["advanced"][rows],
+            states["previous"][rows],
+            weights[rows],
+            states["held"][rows],
+        )
+
+    fast_ms, slow_ms, fast_a, slow_a, slow_evals = [], [], [], [], []
+    for i in range(n_states):
+        rows = [i]
+        started = time.perf_counter()
+        fast_a.append(batched.solve(problem(rows), states["previous"][rows]).actions[0])
+        fast_ms.append(1e3 * (time.perf_counter() - started))
+        started = time.perf_counter()
+        result = portfolio.solve(problem(rows), states["previous"][rows])
+        slow_ms.append(1e3 * (time.perf_counter() - started))
+        slow_a.append(result.actions[0])
+        slow_evals.append(int(result.n_evaluations[0]))
+    every = np.arange(n_states)
+    rescored = problem(every).evaluate(np.stack([fast_a, slow_a], axis=1)).total
+    fast_j, slow_j = rescored[:, 0], rescored[:, 1]
+
+    started = time.perf_counter()
+    batched.solve(problem(every), states["previous"])
+    lockstep_ms = 1e3 * (time.perf_counter() - started) / n_states
+
+    X = objective.critic_layout.with_actions(
+        objective.critic_layout.base(states["observations"], states["errors"], states["advanced"]),
+        np.broadcast_to(states["previous"][:, None, :], (n_states, 50, spec.n_actions)).copy(),
+    )
+    critic.predict(X[:10])
+    started = time.perf_counter()
+    critic.predict(X)
+    per_row_us = 1e6 * (time.perf_counter() - started) / len(X)
+    started = time.perf_counter()
+    for _ in range(20):
+        critic.predict(X[:1])
+    single_row_ms = 1e3 * (time.perf_counter() - started) / 20
+
+    fast_stats, slow_stats = _percentiles(fast_ms), _percentiles(slow_ms)
+    return {
+        "plant": plant,
+        "n_states": n_states,
+        "phi_space": config.phi_space,
+        "normalize": config.normalize,
+        "weights": {"w_q": t.w_q, "w_ae": t.w_ae, "w_du": t.w_du},
+        "scales": scales.to_dict(),
+        "batched": {
+            **fast_stats,
+            "rows_per_step": batched.rows_per_step,
+            "model_calls_per_step": 1 + config.batched.refine_rounds,
+            "lockstep_ms_per_state": lockstep_ms,
+            "mean_objective": float(fast_j.mean()),
+        },
+        "portfolio": {
+            **slow_stats,
+            "methods": list(config.portfolio.methods),
+            "mean_evaluations": float(np.mean(slow_evals)),
+            "mean_objective": float(slow_j.mean()),
+        },
+        "latency_ratio_p50": slow_stats["p50_ms"] / fast_stats["p50_ms"],
+        "latency_ratio_mean": slow_stats["mean_ms"] / fast_stats["mean_ms"],
+        "fraction_fast_ge_portfolio": float(np.mean(fast_j >= slow_j - 1e-9)),
+        "mean_objective_gap": float(np.mean(fast_j - slow_j)),
+        "worst_objective_gap": float(np.min(fast_j - slow_j)),
+        "critic_us_per_row": per_row_us,
+        "critic_single_row_ms": single_row_ms,
+    }
+
+
+def main() -> None:
+    from hoflon_cli.config import load_config
+    from hoflon_cli.control.config import ControlConfig
+
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--plant", choices=["poly", "paper"], action="append")
+    parser.add_argument("--models", type=Path, help="directory with data.parquet, critic/, aae/")
+    parser.add_argument("--small", action="store_true", help="train with the small profile")
+    parser.add_argument("--n-states", type=int, default=200)
+    parser.add_argument("--n-runs", type=int, default=100, help="dataset size when training")
+    parser.add_argument(
+        "--config", type=Path, help="TOML with a [control] table (default: package defaults)"
+    )
+    parser.add_argument("--authors", action="store_true", help="also run the authors' weights")
+    args = parser.parse_args()
+    out = []
+    for plant in args.plant or ["poly", "paper"]:
+        models = args.models if args.models is None or len(args.plant or []) == 1 else None
+        frame, critic, aae, source = _models(plant, models, args.small, args.n_runs)
+        try:
+            config = load_config(ControlConfig, plant, "control", path=args.config)
+        except Exception:  # the package TOML may not have a [control] table yet
+            config = ControlConfig()
+        settings = [("config", config)]
+        if args.authors:
+            authors = _AUTHORS[plant]
+            settings.append(("authors", replace(config, **authors)))
+        for label, cfg in settings:
+            result = bench(plant, cfg, frame, critic, aae, args.n_states)
+            result["models"] = source
+            result["setting"] = label
+            out.append(result)
+    print(json.dumps(out, indent=2))
+
+
+_AUTHORS: dict[str, dict[str, Any]] = {
+    "poly": {"w_q": 6.0, "w_ae": 0.5, "w_du": 0.025, "phi_space": "raw", "normalize": False},
+    "paper": {"w_q": 0.5313, "w_ae": 0.05225, "w_du": 11.04, "phi_space": "scaled", "normalize": False},
+}
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,135 @@
+"""Closed-loop evaluation: seeds, chunking/jobs independence, metrics and simulator faults."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from hoflon_cli.control.closed_loop import (
+    EVALUATION_SPAWN_KEY,
+    VALIDATION_SPAWN_KEY,
+    episode_seeds,
+    evaluate,
+)
+from hoflon_cli.control.config import BatchedSolverConfig, ControlConfig
+from hoflon_cli.control.controller import HoflonController
+from hoflon_cli.errors import ConfigError, PlantError
+from hoflon_cli.plants.paper import PaperMachine
+from hoflon_cli.plants.registry import get_plant_spec
+from hoflon_cli.policies import PIPolicy
+
+PAPER = get_plant_spec("paper")
+SMALL = BatchedSolverConfig(global_points=8, line_steps=2, cloud_points=4, refine_rounds=1)
+
+
+class Critic:
+    features = PAPER.critic_features
+
+    def predict(self, X):
+        X = np.asarray(X)
+        names = list(self.features)
+        # reward pushing U1 and U2 up when e1, e2 are positive (a crude servo)
+        return (
+            X[:, names.index("e1")] * X[:, names.index("U1")]
+            + X[:, names.index("e2")] * X[:, names.index("U2")]
+            - 0.1 * X[:, names.index("U3")] ** 2
+        )
+
+
+class Manifold:
+    features = PAPER.aae_features
+
+    def reconstruction_error(self, X, space="raw"):
+        return np.mean(np.asarray(X) ** 2, axis=1)
+
+
+def _hoflon():
+    config = ControlConfig(
+        w_q=1.0, w_ae=0.1, w_du=0.5, batched=SMALL, initial_action=(0.0, 0.0, 0.0, 0.5)
+    )
+    return HoflonController(PAPER, Critic(), Manifold(), config)
+
+
+def test_evaluation_seeds_are_disjoint_from_datasets_and_validation():
+    dataset = [s.generate_state(4).tolist() for s in np.random.SeedSequence(0).spawn(5)]
+    evaluation = [s.generate_state(4).tolist() for s in episode_seeds(0, 5)]
+    validation = [s.generate_state(4).tolist() for s in episode_seeds(0, 5, "validation")]
+    assert not set(map(tuple, dataset)) & set(map(tuple, evaluation))
+    assert not set(map(tuple, evaluation)) & set(map(tuple, validation))
+    assert episode_seeds(0, 1)[0].spawn_key == (EVALUATION_SPAWN_KEY, 0)
+    assert episode_seeds(0, 1, "validation")[0].spawn_key == (VALIDATION_SPAWN_KEY, 0)
+    with pytest.raises(ConfigError, match="purpose"):
+        episode_seeds(0, 1, "test")
+
+
+def test_hoflon_rollout_frame_and_metrics():
+    rollout = evaluate(PAPER, _hoflon(), 3, seed=1, n_steps=12, chunk_size=2)
+    frame = rollout.to_pandas()
+    assert list(frame.columns[: len(PAPER.columns)]) == list(PAPER.columns)
+    for name in ("q_hat", "phi_lat", "objective", "solve_ms", "status"):
+        assert name in frame.columns
+    assert len(frame) == 36 and (frame["status"] == "ok").all()
+    episodes = rollout.episodes
+    assert episodes["run_id"].tolist() == [0, 1, 2]
+    reward = frame.groupby("run_id")["reward"].sum().to_numpy()
+    np.testing.assert_allclose(episodes["cumulative_reward"], reward)
+    assert "mean_solve_ms" in episodes.columns
+    assert rollout.summary()["n_episodes"] == 3
+    assert rollout.metadata["purpose"] == "evaluation"
+
+
+def test_results_do_not_depend_on_jobs_or_chunking():
+    one = evaluate(PAPER, _hoflon(), 4, seed=2, n_steps=10, chunk_size=4).frame
+    two = evaluate(PAPER, _hoflon(), 4, seed=2, n_steps=10, chunk_size=1, jobs=2).frame
+    timing = ["solve_ms"]
+    pd.testing.assert_frame_equal(one.drop(columns=timing), two.drop(columns=timing))
+
+
+def test_pi_through_the_same_runner_and_validation_stream_differs():
+    evaluation = evaluate(PAPER, PIPolicy.for_plant(PAPER), 2, seed=0, n_steps=5)
+    validation = evaluate(PAPER, PIPolicy.for_plant(PAPER), 2, seed=0, n_steps=5, purpose="validation")
+    assert "solve_ms" not in evaluation.frame.columns
+    assert not np.array_equal(evaluation.frame["Y1"], validation.frame["Y1"])
+
+
+class FaultyPaper(PaperMachine):
+    """Fails the whole batch at step 3 if any episode started with x0[0] > 0.05; pays a NaN
+    reward at step 2 to episodes that started with x0[0] < −0.05."""
+
+    def transition(self, x, actions):
+        self.calls = getattr(self, "calls", 0) + 1
+        if not hasattr(self, "x0"):
+            self.x0 = x.copy()
+        return super().transition(x, actions)
+
+    def initial_state(self, rngs):
+        x = super().initial_state(rngs)
+        self.x0, self.calls = x.copy(), 0
+        return x
+
+    def measure(self, x, rngs):
+        if getattr(self, "calls", 0) == 3 and np.any(self.x0[:, 0] > 0.05):
+            raise PlantError("integrator failed")
+        return super().measure(x, rngs)
+
+    def reward(self, metric, prev_metric, actions, prev_actions):
+        r = super().reward(metric, prev_metric, actions, prev_actions)
+        if getattr(self, "calls", 0) == 2:  # a non-finite reward where x0[0] < -0.05
+            r = np.where(self.x0[:, 0] < -0.05, np.nan, r)
+        return r
+
+
+def test_simulator_faults_end_an_episode_with_a_status():
+    plant = FaultyPaper(n_steps=6)
+    seeds = episode_seeds(7, 8)
+    x0 = np.array([np.random.default_rng(s).uniform(-0.1, 0.1, 10)[0] for s in seeds])
+    assert (x0 > 0.05).any() and (x0 < -0.05).any() and (np.abs(x0) <= 0.05).any()
+    rollout = evaluate(plant, PIPolicy.for_plant(PAPER), 8, seed=7, chunk_size=4)
+    status = rollout.episodes.set_index("run_id")["status"]
+    for i, value in enumerate(x0):
+        expected = "failed" if value > 0.05 else ("non-finite" if value < -0.05 else "ok")
+        assert status[i] == expected
+    failed = status[status == "failed"].index
+    assert not rollout.frame["run_id"].isin(failed).any()
+    assert rollout.summary()["n_not_ok"] == int((np.abs(x0) > 0.05).sum())
