@@ -48,7 +48,9 @@ def _models(plant: str, models: Path | None, small: bool, n_runs: int) -> tuple[
         return frame, critic, aae, f"loaded from {models}"
     frame = generate_dataset(plant, n_runs, seed=0).frame
     profile = "small" if small else None
-    critic, _ = train_critic(frame, spec, load_config(CriticConfig, plant, "critic", profile=profile))
+    critic, _ = train_critic(
+        frame, spec, load_config(CriticConfig, plant, "critic", profile=profile)
+    )
     aae, _ = train_aae(frame, spec, load_config(AAEConfig, plant, "aae", profile=profile))
     return frame, critic, aae, "small profile" if small else "package defaults"
 
@@ -200,14 +202,15 @@ def main() -> None:
     for plant in args.plant or ["poly", "paper"]:
         models = args.models if args.models is None or len(args.plant or []) == 1 else None
         frame, critic, aae, source = _models(plant, models, args.small, args.n_runs)
-        try:
+        from hoflon_cli.config import package_defaults
+
+        if "control" in package_defaults(plant) or args.config is not None:
             config = load_config(ControlConfig, plant, "control", path=args.config)
-        except Exception:  # the package TOML may not have a [control] table yet
-            config = ControlConfig()
-        settings = [("config", config)]
-        if args.authors:
-            authors = _AUTHORS[plant]
-            settings.append(("authors", replace(config, **authors)))
+            settings = [("config", config)]
+            if args.authors:
+                settings.append(("authors", authors_config(plant, config)))
+        else:  # no [control] table in the package defaults yet: the authors' settings
+            settings = [("authors", authors_config(plant))]
         for label, cfg in settings:
             result = bench(plant, cfg, frame, critic, aae, args.n_states)
             result["models"] = source
@@ -216,10 +219,52 @@ def main() -> None:
     print(json.dumps(out, indent=2))
 
 
+_CORRIDOR_PAPER = (3.0 / 64.0, 0.4 / 7.0, 0.8 / 9.0)
 _AUTHORS: dict[str, dict[str, Any]] = {
-    "poly": {"w_q": 6.0, "w_ae": 0.5, "w_du": 0.025, "phi_space": "raw", "normalize": False},
-    "paper": {"w_q": 0.5313, "w_ae": 0.05225, "w_du": 11.04, "phi_space": "scaled", "normalize": False},
+    # SPEC 6: the authors' code (weights, φ_lat space, schedule, portfolio)
+    "poly": {
+        "w_q": 6.0,
+        "w_ae": 0.5,
+        "w_du": 0.025,
+        "phi_space": "raw",
+        "normalize": False,
+        "corridor": (0.04, 0.04),
+        "corridor_steps": 4,
+        "initial_action": (0.7, 0.5),
+    },
+    "paper": {
+        "w_q": 0.5313,
+        "w_ae": 0.05225,
+        "w_du": 11.04,
+        "settled_w_du": 15.04,
+        "corridor": _CORRIDOR_PAPER,
+        "corridor_steps": 1,
+        "corridor_inclusive": True,
+        "latch": False,
+        "settle_after_step": 235,
+        "phi_space": "scaled",
+        "normalize": False,
+        "initial_action": (0.0, 0.0, 0.0, 0.5),
+    },
 }
+_AUTHORS_PORTFOLIO: dict[str, dict[str, Any]] = {
+    "poly": {},
+    "paper": {
+        "methods": ("nelder-mead", "powell"),
+        "maxiter": 800,
+        "powell_bounded": False,
+        "clip_during_search": True,
+    },
+}
+
+
+def authors_config(plant: str, base: Any = None) -> Any:
+    """The authors' [control] settings of ``plant`` (SPEC 6) on top of ``base``."""
+    from hoflon_cli.control.config import ControlConfig
+
+    base = base if base is not None else ControlConfig()
+    portfolio = replace(base.portfolio, **_AUTHORS_PORTFOLIO[plant])
+    return replace(base, portfolio=portfolio, **_AUTHORS[plant])
 
 
 if __name__ == "__main__":

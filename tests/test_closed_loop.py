@@ -88,7 +88,9 @@ def test_results_do_not_depend_on_jobs_or_chunking():
 
 def test_pi_through_the_same_runner_and_validation_stream_differs():
     evaluation = evaluate(PAPER, PIPolicy.for_plant(PAPER), 2, seed=0, n_steps=5)
-    validation = evaluate(PAPER, PIPolicy.for_plant(PAPER), 2, seed=0, n_steps=5, purpose="validation")
+    validation = evaluate(
+        PAPER, PIPolicy.for_plant(PAPER), 2, seed=0, n_steps=5, purpose="validation"
+    )
     assert "solve_ms" not in evaluation.frame.columns
     assert not np.array_equal(evaluation.frame["Y1"], validation.frame["Y1"])
 

@@ -159,8 +159,13 @@ def test_weight_schedule_poly_corridor_by_hand():
 def test_weight_schedule_paper_per_step_and_after_step():
     corridor = tuple(np.array([3.0, 0.4, 0.8]) / np.array([64.0, 7.0, 9.0]))
     config = ControlConfig(
-        w_du=11.04, settled_w_du=15.04, corridor=corridor, corridor_steps=1,
-        corridor_inclusive=True, latch=False, settle_after_step=235,
+        w_du=11.04,
+        settled_w_du=15.04,
+        corridor=corridor,
+        corridor_steps=1,
+        corridor_inclusive=True,
+        latch=False,
+        settle_after_step=235,
     )
     schedule = WeightSchedule(config, 3)
     schedule.reset(1)

@@ -49,8 +49,13 @@ class DistanceManifold:
 def test_objective_terms_by_hand():
     # move: (0.5-0.2)^2 + (0.5-0.1)^2 = 0.09 + 0.16 = 0.25
     terms = objective_terms(
-        np.array([10.0]), np.array([0.2]), np.array([[0.5, 0.5]]), np.array([0.2, 0.1]),
-        6.0, 0.5, 0.025,
+        np.array([10.0]),
+        np.array([0.2]),
+        np.array([[0.5, 0.5]]),
+        np.array([0.2, 0.1]),
+        6.0,
+        0.5,
+        0.025,
     )
     assert terms.move_sq[0] == pytest.approx(0.25)
     assert terms.value[0] == pytest.approx(60.0)  # 6 * 10
@@ -61,8 +66,14 @@ def test_objective_terms_by_hand():
 
 def test_objective_terms_normalised_by_hand():
     terms = objective_terms(
-        np.array([10.0]), np.array([0.2]), np.array([[0.5, 0.5]]), np.array([0.2, 0.1]),
-        6.0, 0.5, 0.025, ObjectiveScales(q=2.0, phi=0.1),
+        np.array([10.0]),
+        np.array([0.2]),
+        np.array([[0.5, 0.5]]),
+        np.array([0.2, 0.1]),
+        6.0,
+        0.5,
+        0.025,
+        ObjectiveScales(q=2.0, phi=0.1),
     )
     assert terms.value[0] == pytest.approx(30.0)  # 6 * 10 / 2
     assert terms.manifold[0] == pytest.approx(1.0)  # 0.5 * 0.2 / 0.1

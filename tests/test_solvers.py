@@ -114,7 +114,9 @@ def test_batched_results_do_not_depend_on_the_batch():
     solver = BatchedSolver(BatchedSolverConfig(), POLY.action_low, POLY.action_high)
     together = solver.solve(_problem(states, start, BowlCritic(0.5)), start)
     for i in range(4):
-        alone = solver.solve(_problem(states[i : i + 1], start[i : i + 1], BowlCritic(0.5)), start[i : i + 1])
+        alone = solver.solve(
+            _problem(states[i : i + 1], start[i : i + 1], BowlCritic(0.5)), start[i : i + 1]
+        )
         np.testing.assert_array_equal(alone.actions[0], together.actions[i])
         assert alone.terms.total[0] == together.terms.total[i]
 
@@ -142,7 +144,9 @@ def test_portfolio_poly_finds_the_peak_with_single_row_calls():
 def test_portfolio_paper_clips_unbounded_searches():
     config = ControlConfig(
         portfolio=PortfolioConfig(
-            methods=("nelder-mead", "powell"), maxiter=800, powell_bounded=False,
+            methods=("nelder-mead", "powell"),
+            maxiter=800,
+            powell_bounded=False,
             clip_during_search=True,
         ),
         solver="portfolio",

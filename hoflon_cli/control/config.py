@@ -138,11 +138,19 @@ class ControlConfig:
             raise ConfigError(f"corridor_steps must be at least 1, got {self.corridor_steps}")
         if not 0.0 < self.phi_percentile <= 100.0:
             raise ConfigError(f"phi_percentile must be in (0, 100], got {self.phi_percentile}")
-        unknown = [m for m in self.portfolio.methods if m not in ("nelder-mead", "powell", "direct")]
+        unknown = [
+            m for m in self.portfolio.methods if m not in ("nelder-mead", "powell", "direct")
+        ]
         if unknown:
             raise ConfigError(f"unknown portfolio method '{unknown[0]}' in [control.portfolio]")
         b = self.batched
-        counts = (b.global_points, b.line_steps, b.refine_line_steps, b.cloud_points, b.refine_rounds)
+        counts = (
+            b.global_points,
+            b.line_steps,
+            b.refine_line_steps,
+            b.cloud_points,
+            b.refine_rounds,
+        )
         if min(counts) < 0:
             raise ConfigError("batched solver counts must not be negative")
         if b.refine_cloud_points < 0 or not 0 < b.refine_shrink <= 1 or b.line_radius <= 0:

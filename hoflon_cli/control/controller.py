@@ -152,7 +152,9 @@ class WeightSchedule:
         config = self.config
         if len(self.corridor):
             size = np.abs(errors)
-            inside = (size <= self.corridor) if config.corridor_inclusive else (size < self.corridor)
+            inside = (
+                (size <= self.corridor) if config.corridor_inclusive else (size < self.corridor)
+            )
             self.counter = np.where(inside.all(axis=1), self.counter + 1, 0)
             now = self.counter >= config.corridor_steps
         else:
@@ -240,7 +242,9 @@ class HoflonController:
         weights = self.schedule.update(self.step, errors)
         held = np.array(self.features.integrators, dtype=np.float64)
         advanced = self._advanced_integrators(errors)
-        start = self._previous if self.config.warm_start else np.tile(self.initial, (len(errors), 1))
+        start = (
+            self._previous if self.config.warm_start else np.tile(self.initial, (len(errors), 1))
+        )
         started = time.perf_counter()
         problem = self.objective.problem(
             observations, errors, advanced, self._previous, weights, held

@@ -97,7 +97,9 @@ class BatchedSolver:
         dim = len(self.low)
         self.dim = dim
         seed = config.pattern_seed
-        self._global = self.low + self.width * (unit_pattern(config.global_points, dim, seed) + 1) / 2
+        self._global = (
+            self.low + self.width * (unit_pattern(config.global_points, dim, seed) + 1) / 2
+        )
         self._line = line_pattern(dim, config.line_steps)
         self._refine_line = line_pattern(dim, config.refine_line_steps)
         self._clouds = [
@@ -245,7 +247,9 @@ class PortfolioSolver:
         found = []
         for method in config.methods:
             if method == "nelder-mead":
-                result = minimize(cost, start, method="Nelder-Mead", options={"maxiter": config.maxiter})
+                result = minimize(
+                    cost, start, method="Nelder-Mead", options={"maxiter": config.maxiter}
+                )
             elif method == "powell":
                 bounds = Bounds(low, high) if config.powell_bounded else None
                 result = minimize(
@@ -277,7 +281,9 @@ class PortfolioSolver:
         return SolveResult(chosen, terms, n_evaluations)
 
 
-def make_solver(config: ControlConfig, low: np.ndarray, high: np.ndarray) -> BatchedSolver | PortfolioSolver:
+def make_solver(
+    config: ControlConfig, low: np.ndarray, high: np.ndarray
+) -> BatchedSolver | PortfolioSolver:
     """The solver named by ``config.solver``."""
     if config.solver == "portfolio":
         return PortfolioSolver(config.portfolio, low, high)
