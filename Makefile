@@ -11,7 +11,7 @@ SMOKE_STORE ?= .smoke-store
 LINT_PATHS := hoflon_cli tests benchmarks examples
 
 .DEFAULT_GOAL := help
-.PHONY: help setup test lint format typecheck smoke reproduce bench clean
+.PHONY: help setup test lint format typecheck smoke reproduce reproduce-plant bench clean
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  %-10s %s\n", $$1, $$2}'
@@ -39,11 +39,34 @@ typecheck: setup  ## mypy on the package
 test: setup lint  ## lint, then the test suite
 	$(PY) -m pytest
 
-smoke: setup  ## the whole pipeline at toy scale (used by CI)
-	@echo "make smoke: the end-to-end pipeline is not available in this version yet (see the open issues)" >&2; exit 2
+# The pipeline for one plant: $(1) plant, $(2) store, $(3) runs, $(4) episodes, $(5) extra training flags,
+# $(6) jobs.
+define pipeline
+	$(HOFLON) --store $(2) generate-data --plant $(1) --runs $(3) --seed 0 --jobs $(6)
+	$(HOFLON) --store $(2) train-critic --plant $(1) --seed 0 $(5)
+	$(HOFLON) --store $(2) train-aae --plant $(1) --seed 0 $(5)
+	$(HOFLON) --store $(2) train-iql --plant $(1) --seed 0 $(5)
+	$(HOFLON) --store $(2) control --plant $(1) --policy pi --episodes $(4) --seed 0 --jobs $(6)
+	$(HOFLON) --store $(2) control --plant $(1) --policy iql --episodes $(4) --seed 0 --jobs $(6)
+	$(HOFLON) --store $(2) control --plant $(1) --policy hoflon --episodes $(4) --seed 0 --jobs $(6) $(5)
+	$(HOFLON) --store $(2) report --plant $(1)
+endef
 
-reproduce: setup  ## both plants at the paper's scale, ending with both reports
-	@echo "make reproduce: the end-to-end pipeline is not available in this version yet (see the open issues)" >&2; exit 2
+smoke: setup  ## the whole pipeline at toy scale in a throw-away store (used by CI)
+	rm -rf $(SMOKE_STORE)
+	$(call pipeline,poly,$(SMOKE_STORE),6,2,--profile small,1)
+	$(call pipeline,paper,$(SMOKE_STORE),6,2,--profile small,1)
+	$(HOFLON) --store $(SMOKE_STORE) store verify
+
+reproduce: setup  ## both plants at the paper's scale (100 runs, 100 episodes), ending with both reports
+	@start=$$(date +%s); \
+	$(MAKE) --no-print-directory reproduce-plant PLANT=poly && \
+	$(MAKE) --no-print-directory reproduce-plant PLANT=paper && \
+	echo "make reproduce: done in $$(( $$(date +%s) - start )) s" >&2 && \
+	$(HOFLON) --store $(STORE) store list --kind report
+
+reproduce-plant: setup
+	$(call pipeline,$(PLANT),$(STORE),100,100,,2)
 
 bench: setup  ## run every benchmark in benchmarks/ (each prints JSON)
 	@set -e; for b in benchmarks/bench_*.py; do echo "== $$b" >&2; $(PY) $$b; done

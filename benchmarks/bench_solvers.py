@@ -98,7 +98,7 @@ def bench(plant: str, config: Any, frame: Any, critic: Any, aae: Any, n_states: 
     """Latency and objective of both solvers on ``n_states`` recorded states."""
     from hoflon_cli.control.controller import initial_action, objective_scales
     from hoflon_cli.control.objective import Objective
-    from hoflon_cli.control.solvers import BatchedSolver, PortfolioSolver
+    from hoflon_cli.control.solvers import BatchedSolver, PortfolioSolver, critic_action_knots
     from hoflon_cli.plants.registry import get_plant_spec
 
     spec = get_plant_spec(plant)
@@ -107,7 +107,8 @@ def bench(plant: str, config: Any, frame: Any, critic: Any, aae: Any, n_states: 
     states = _states(frame, spec, n_states, initial_action(spec, config), seed=1)
     t = config.transient
     weights = np.tile([t.w_q, t.w_ae, t.w_du], (n_states, 1))
-    batched = BatchedSolver(config.batched, spec.action_low, spec.action_high)
+    knots = critic_action_knots(critic, spec) if config.batched.warp == "critic" else None
+    batched = BatchedSolver(config.batched, spec.action_low, spec.action_high, knots)
     portfolio = PortfolioSolver(config.portfolio, spec.action_low, spec.action_high)
 
     def problem(rows: Any) -> Any:

@@ -30,7 +30,14 @@ if sys.version_info >= (3, 11):
 else:  # pragma: no cover - Python 3.10 needs the tomli backport
     import tomli as tomllib
 
-__all__ = ["load_config", "config_to_dict", "config_from_dict", "read_toml", "package_defaults"]
+__all__ = [
+    "load_config",
+    "config_to_dict",
+    "config_from_dict",
+    "read_toml",
+    "package_defaults",
+    "require",
+]
 
 T = TypeVar("T")
 
@@ -60,6 +67,15 @@ def package_defaults(plant_short: str) -> dict[str, Any]:
         return tomllib.loads(resource.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as err:  # a packaging bug, still reported in one line
         raise ConfigError(f"invalid TOML in package defaults {plant_short}.toml: {err}") from None
+
+
+def require(ok: bool, key: str, value: Any, rule: str) -> None:
+    """For a config's ``__post_init__``: raise a one-line ConfigError unless ``ok``.
+
+    Example: ``require(0 <= self.gamma <= 1, "gamma", self.gamma, "in [0, 1]")``.
+    """
+    if not ok:
+        raise ConfigError(f"invalid value for '{key}': {value!r} (must be {rule})")
 
 
 def _table(data: Mapping[str, Any], key: str, where: str) -> dict[str, Any]:
@@ -106,7 +122,10 @@ def load_config(
         user = read_toml(path)
         where = Path(path).name
         merged = _merge(merged, _check_layer(cls, _table(user, section, where), section, where))
-    return _build(cls, merged)
+    try:
+        return _build(cls, merged)
+    except ConfigError as err:  # a range check in __post_init__: say which table it concerns
+        raise ConfigError(f"{err} in [{section}]") from None
 
 
 def config_from_dict(cls: type[T], data: Mapping[str, Any], source: str = "saved config") -> T:

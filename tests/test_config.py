@@ -184,3 +184,28 @@ def test_tuple_fields_from_toml_arrays(tmp_path: Path) -> None:
     assert _build(Shapes, values) == Shapes(sizes=(8, 4))
     with pytest.raises(ConfigError, match="expected array of int, got array"):
         _check_layer(Shapes, {"sizes": [8, "x"]}, "shapes", "user.toml")
+
+
+@pytest.mark.parametrize(
+    ("cls", "section", "text", "message"),
+    [
+        (
+            CriticConfig,
+            "critic",
+            "gamma = 1.5",
+            "invalid value for 'gamma': 1.5 (must be in [0, 1]) in [critic]",
+        ),
+        (CriticConfig, "critic", "holdout_runs = 0", "'holdout_runs': 0 (must be >= 1)"),
+        (AAEConfig, "aae", "learning_rate = 0", "'learning_rate': 0.0 (must be > 0)"),
+        (IQLConfig, "iql", "tau = 1", "'tau': 1.0 (must be in (0, 1))"),
+        (IQLConfig, "iql", "[iql.q]\nn_estimators = 0", "'n_estimators': 0 (must be >= 1)"),
+    ],
+)
+def test_out_of_range_values(
+    tmp_path: Path, cls: type, section: str, text: str, message: str
+) -> None:
+    body = text if text.startswith("[") else f"[{section}]\n{text}"
+    path = _write(tmp_path, body + "\n")
+    with pytest.raises(ConfigError) as info:
+        load_config(cls, "poly", section, path)
+    assert message in str(info.value)

@@ -40,9 +40,12 @@ class BatchedSolverConfig:
     """The fast solver: batched candidate scans with shrinking local refinement.
 
     Every round scores one batch of candidates for all lockstep episodes with one critic
-    prediction and one AAE pass. Distances are fractions of each action's box width.
+    prediction and one AAE pass. Distances are fractions of the search box [0, 1]^d (the
+    warped coordinates, see ``hoflon_cli.control.solvers.ActionWarp``).
     """
 
+    warp: Literal["critic", "none"] = "critic"
+    """Search in the critic's split-threshold ranks ("critic") or in the plain box ("none")."""
     global_points: int = 48
     """Candidates spread over the whole box in round 0 (a fixed low-discrepancy set)."""
     line_radius: float = 0.25
@@ -153,6 +156,8 @@ class ControlConfig:
         )
         if min(counts) < 0:
             raise ConfigError("batched solver counts must not be negative")
+        if b.warp not in ("critic", "none"):
+            raise ConfigError(f"warp must be 'critic' or 'none', got {b.warp!r}")
         if b.refine_cloud_points < 0 or not 0 < b.refine_shrink <= 1 or b.line_radius <= 0:
             raise ConfigError("batched solver needs refine_shrink in (0, 1] and line_radius > 0")
 

@@ -32,7 +32,7 @@ from hoflon_cli.control.objective import (
     ObjectiveScales,
     ObjectiveTerms,
 )
-from hoflon_cli.control.solvers import make_solver
+from hoflon_cli.control.solvers import critic_action_knots, make_solver
 from hoflon_cli.errors import ArtifactError, ConfigError, PlantError
 
 if TYPE_CHECKING:
@@ -203,7 +203,10 @@ class HoflonController:
         self.objective = Objective(
             spec, critic, aae, phi_space=self.config.phi_space, scales=self.scales
         )
-        self.solver = make_solver(self.config, spec.action_low, spec.action_high)
+        knots = None
+        if self.config.solver == "batched" and self.config.batched.warp == "critic":
+            knots = critic_action_knots(critic, spec)
+        self.solver = make_solver(self.config, spec.action_low, spec.action_high, knots)
         self.features = features if features is not None else loop_features_for(spec)
         self.schedule = WeightSchedule(self.config, len(spec.errors))
         self.initial = initial_action(spec, self.config)

@@ -24,6 +24,7 @@ if TYPE_CHECKING:
     from hoflon_cli.plants.base import PlantSpec
 
 __all__ = [
+    "MIN_AAE_ROWS",
     "CriticLike",
     "ManifoldLike",
     "ObjectiveScales",
@@ -35,6 +36,10 @@ __all__ = [
     "Objective",
     "StepProblem",
 ]
+
+
+MIN_AAE_ROWS = 8
+"""Smallest batch handed to the AAE (see :meth:`Objective.phi_lat`)."""
 
 
 class CriticLike(Protocol):
@@ -292,9 +297,17 @@ class Objective:
         return np.asarray(self.critic.predict(rows), dtype=np.float64).reshape(len(rows))
 
     def phi_lat(self, rows: np.ndarray) -> np.ndarray:
-        """φ_lat for AAE rows in the configured space, as float64."""
+        """φ_lat for AAE rows in the configured space, as float64.
+
+        Calls with fewer than ``MIN_AAE_ROWS`` rows are padded by repeating the last row: torch's
+        CPU kernels for one to three rows round differently from larger batches, and padding
+        keeps a row's φ_lat independent of how many rows share its call.
+        """
+        n = len(rows)
+        if 0 < n < MIN_AAE_ROWS:
+            rows = np.concatenate([rows, np.repeat(rows[-1:], MIN_AAE_ROWS - n, axis=0)])
         values = self.aae.reconstruction_error(rows, space=self.phi_space)
-        return np.asarray(values, dtype=np.float64).reshape(len(rows))
+        return np.asarray(values, dtype=np.float64).reshape(len(rows))[:n]
 
     def problem(
         self,

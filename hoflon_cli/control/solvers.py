@@ -15,12 +15,17 @@ lockstep episode i, starting from a warm start a_{k−1}, and return actions ins
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from hoflon_cli.control.config import BatchedSolverConfig, ControlConfig, PortfolioConfig
-from hoflon_cli.control.objective import ObjectiveTerms, StepProblem
+from hoflon_cli.control.objective import ObjectiveTerms, StepProblem, model_features
+
+if TYPE_CHECKING:
+    from hoflon_cli.plants.base import PlantSpec
 
 __all__ = [
     "SolveResult",
@@ -29,6 +34,8 @@ __all__ = [
     "make_solver",
     "unit_pattern",
     "line_pattern",
+    "ActionWarp",
+    "critic_action_knots",
 ]
 
 
@@ -69,37 +76,120 @@ def line_pattern(dim: int, steps: int) -> np.ndarray:
     return moves.reshape(dim * steps * 2, dim)
 
 
+class ActionWarp:
+    """A monotone piecewise-linear map between search coordinates z ∈ [0, 1]^d and actions.
+
+    Knot j of action i sits at z = j/(K_i + 1): with the critic's split thresholds as knots
+    (:func:`critic_action_knots`) every interval between consecutive thresholds — a cell on
+    which the tree-ensemble critic is constant along that action — gets the same width in z.
+    The split thresholds of a ``hist`` booster are quantiles of the training data, so z is close
+    to the data's rank: a uniform pattern in z puts candidates where the data are (poly: most of
+    them in the sliver u_Tc ≈ 0.50–0.54) and none are wasted inside one cell. Without knots the
+    map is the affine map of the box onto [0, 1]^d.
+
+    Args:
+        low, high: (d,) action bounds.
+        knots: Optional per-action sorted interior breakpoints (values outside the box ignored).
+    """
+
+    def __init__(
+        self, low: np.ndarray, high: np.ndarray, knots: Sequence[np.ndarray] | None = None
+    ) -> None:
+        self.low = np.asarray(low, dtype=np.float64)
+        self.high = np.asarray(high, dtype=np.float64)
+        self._x: list[np.ndarray] = []
+        self._z: list[np.ndarray] = []
+        for j in range(len(self.low)):
+            inner = np.zeros(0)
+            if knots is not None:
+                values = np.unique(np.asarray(knots[j], dtype=np.float64))
+                inner = values[(values > self.low[j]) & (values < self.high[j])]
+            x = np.concatenate([[self.low[j]], inner, [self.high[j]]])
+            self._x.append(x)
+            self._z.append(np.linspace(0.0, 1.0, len(x)))
+
+    @property
+    def n_cells(self) -> tuple[int, ...]:
+        """Number of intervals along each action."""
+        return tuple(len(x) - 1 for x in self._x)
+
+    def to_action(self, z: np.ndarray) -> np.ndarray:
+        """Actions of search points z (any leading shape, last axis d); z is clipped to [0, 1]."""
+        z = np.clip(z, 0.0, 1.0)
+        out = np.empty_like(z)
+        for j, (x, knots) in enumerate(zip(self._x, self._z, strict=True)):
+            out[..., j] = np.interp(z[..., j], knots, x)
+        return np.clip(out, self.low, self.high)
+
+    def to_search(self, actions: np.ndarray) -> np.ndarray:
+        """Search points of actions (inverse of :meth:`to_action` inside the box)."""
+        a = np.asarray(actions, dtype=np.float64)
+        out = np.empty_like(a)
+        for j, (x, knots) in enumerate(zip(self._x, self._z, strict=True)):
+            out[..., j] = np.interp(a[..., j], x, knots)
+        return out
+
+
+def critic_action_knots(critic: Any, spec: PlantSpec) -> list[np.ndarray] | None:
+    """The split thresholds of each action in an XGBoost critic (None if it has no booster).
+
+    Reads ``critic.booster_`` (a fitted ``xgboost.Booster``) from its JSON model; the feature
+    order is the critic's ``features`` (default ``spec.critic_features``).
+    """
+    import json
+
+    booster = getattr(critic, "booster_", None)
+    if booster is None or not hasattr(booster, "save_raw"):
+        return None
+    features = list(model_features(critic, spec.critic_features))
+    try:
+        trees = json.loads(booster.save_raw("json"))["learner"]["gradient_booster"]["model"]
+        trees = trees["trees"]
+        index = np.concatenate([np.asarray(t["split_indices"], dtype=np.int64) for t in trees])
+        split = np.concatenate([np.asarray(t["split_conditions"], dtype=np.float64) for t in trees])
+        inner = np.concatenate([np.asarray(t["left_children"], dtype=np.int64) for t in trees]) >= 0
+    except (KeyError, TypeError, ValueError):  # not a tree booster: no knots, plain search
+        return None
+    return [np.unique(split[inner & (index == features.index(name))]) for name in spec.action_names]
+
+
 class BatchedSolver:
     """Batched multi-scale candidate search with per-action adaptive refinement.
 
-    Round 0 scores, for every episode at once: the warm start, a fixed global set, the warm
-    start with one action pushed onto each bound, multi-scale line scans through the warm start
-    (each action moved alone by ``line_radius``·2^−t, t = 0 … line_steps−1) and clouds of joint
-    moves. Each refinement round re-centres on the best candidate so far and scores the combined
-    move (the sum of the previous round's best improving single-action moves), line scans with
-    per-action radii, and a small cloud. An action's radius becomes twice its last improving
-    move, or shrinks by ``refine_shrink`` when no move along it improved — so each action finds
-    its own scale (poly: u_Tc needs ~1e−3, u_I ~1e−2). Ties keep the earlier candidate, so the
-    warm start wins when nothing is better.
+    The search runs in the coordinates z of an :class:`ActionWarp` (the critic's split
+    thresholds spread evenly, or the plain box). Round 0 scores, for every episode at once: the
+    warm start, a fixed global set, the warm start with one action pushed onto each bound,
+    multi-scale line scans through the warm start (each action moved alone by
+    ``line_radius``·2^−t, t = 0 … line_steps−1) and clouds of joint moves. Each refinement round
+    re-centres on the best candidate so far and scores the combined move (the sum of the
+    previous round's best improving single-action moves), line scans with per-action radii, and
+    a small cloud. An action's radius becomes twice its last improving move, or shrinks by
+    ``refine_shrink`` when no move along it improved, so each action finds its own scale. Ties
+    keep the earlier candidate, so the warm start wins when nothing is better.
 
     Args:
         config: Candidate counts, radii and refinement settings.
         low, high: (n_act,) action bounds.
+        knots: Optional per-action breakpoints for the warp (see :func:`critic_action_knots`).
     """
 
     name = "batched"
 
-    def __init__(self, config: BatchedSolverConfig, low: np.ndarray, high: np.ndarray) -> None:
+    def __init__(
+        self,
+        config: BatchedSolverConfig,
+        low: np.ndarray,
+        high: np.ndarray,
+        knots: Sequence[np.ndarray] | None = None,
+    ) -> None:
         self.config = config
         self.low = np.asarray(low, dtype=np.float64)
         self.high = np.asarray(high, dtype=np.float64)
-        self.width = self.high - self.low
+        self.warp = ActionWarp(self.low, self.high, knots)
         dim = len(self.low)
         self.dim = dim
         seed = config.pattern_seed
-        self._global = (
-            self.low + self.width * (unit_pattern(config.global_points, dim, seed) + 1) / 2
-        )
+        self._global = (unit_pattern(config.global_points, dim, seed) + 1) / 2
         self._line = line_pattern(dim, config.line_steps)
         self._refine_line = line_pattern(dim, config.refine_line_steps)
         self._clouds = [
@@ -153,39 +243,44 @@ class BatchedSolver:
         n, dim = start.shape
         rows = np.arange(n)
         config = self.config
-        radius = np.tile(config.line_radius * self.width, (n, 1))  # per episode and action
+        warp = self.warp
+        z_start = np.clip(warp.to_search(start), 0.0, 1.0)
+        radius = np.full((n, dim), config.line_radius)  # per episode and action, in z
 
         # round 0: global set, bound moves, line scans and clouds around the warm start
-        bounds = np.repeat(start[:, None, :], 2 * dim, axis=1)
+        bounds = np.repeat(z_start[:, None, :], 2 * dim, axis=1)
         for j in range(dim):
-            bounds[:, j, j] = self.low[j]
-            bounds[:, dim + j, j] = self.high[j]
-        parts = [start[:, None, :], np.broadcast_to(self._global, (n, *self._global.shape)), bounds]
+            bounds[:, j, j] = 0.0
+            bounds[:, dim + j, j] = 1.0
+        parts = [z_start[:, None, :], np.broadcast_to(self._global, (n, *self._global.shape)), bounds]
         line_at = 1 + len(self._global) + 2 * dim
-        parts.append(start[:, None, :] + radius[:, None, :] * self._line[None])
-        parts += [start[:, None, :] + self.width * cloud[None] for cloud in self._clouds]
-        candidates = np.clip(np.concatenate(parts, axis=1), self.low, self.high)
+        parts.append(z_start[:, None, :] + radius[:, None, :] * self._line[None])
+        parts += [z_start[:, None, :] + cloud[None] for cloud in self._clouds]
+        z = np.clip(np.concatenate(parts, axis=1), 0.0, 1.0)
+        candidates = warp.to_action(z)
+        candidates[:, 0] = start  # exactly the warm start, whatever the warp's rounding
         terms = problem.evaluate(candidates)
         total = terms.total
         index = np.argmax(total, axis=1)
-        best_action = candidates[rows, index]
+        best_z, best_action = z[rows, index], candidates[rows, index]
         best_value = total[rows, index]
         best_terms = terms.take((rows, index))
         moves, improves = self._best_moves(
             self._line, total[:, line_at : line_at + len(self._line)], total[:, 0]
         )
-        combined = start + radius * moves
+        combined = z_start + radius * moves
         radius = np.where(improves, 2.0 * np.abs(radius * moves), radius * config.refine_shrink)
         n_evaluations = np.full(n, candidates.shape[1], dtype=np.int64)
 
         for cloud in self._refine_clouds:
-            centre = best_action
+            centre = best_z
             parts = [
                 combined[:, None, :],
                 centre[:, None, :] + radius[:, None, :] * self._refine_line[None],
                 centre[:, None, :] + radius[:, None, :] * cloud[None],
             ]
-            candidates = np.clip(np.concatenate(parts, axis=1), self.low, self.high)
+            z = np.clip(np.concatenate(parts, axis=1), 0.0, 1.0)
+            candidates = warp.to_action(z)
             terms = problem.evaluate(candidates)
             total = terms.total
             moves, improves = self._best_moves(
@@ -196,6 +291,7 @@ class BatchedSolver:
             index = np.argmax(total, axis=1)
             value = total[rows, index]
             better = value > best_value
+            best_z = np.where(better[:, None], z[rows, index], best_z)
             best_action = np.where(better[:, None], candidates[rows, index], best_action)
             best_value = np.where(better, value, best_value)
             best_terms = _select(better, terms.take((rows, index)), best_terms)
@@ -282,9 +378,12 @@ class PortfolioSolver:
 
 
 def make_solver(
-    config: ControlConfig, low: np.ndarray, high: np.ndarray
+    config: ControlConfig,
+    low: np.ndarray,
+    high: np.ndarray,
+    knots: Sequence[np.ndarray] | None = None,
 ) -> BatchedSolver | PortfolioSolver:
-    """The solver named by ``config.solver``."""
+    """The solver named by ``config.solver`` (``knots``: the batched solver's warp)."""
     if config.solver == "portfolio":
         return PortfolioSolver(config.portfolio, low, high)
-    return BatchedSolver(config.batched, low, high)
+    return BatchedSolver(config.batched, low, high, knots)

@@ -36,9 +36,9 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 import pandas as pd
 
-from hoflon_cli.config import config_from_dict, config_to_dict
+from hoflon_cli.config import config_from_dict, config_to_dict, require
 from hoflon_cli.errors import ArtifactError, DatasetError
-from hoflon_cli.learn.critic import Progress
+from hoflon_cli.learn.critic import Progress, check_holdout
 from hoflon_cli.learn.features import (
     MinMaxScaler,
     as_matrix,
@@ -110,6 +110,20 @@ class AAEConfig:
     """Default space of φ_lat: "raw" (dataset units) or "scaled" ([−1, 1] min-max space)."""
     n_threads: int = 1
     """Torch CPU threads while training (fixed so results do not depend on the machine)."""
+
+    def __post_init__(self) -> None:
+        require(self.latent_dim >= 1, "latent_dim", self.latent_dim, ">= 1")
+        require(self.learning_rate > 0, "learning_rate", self.learning_rate, "> 0")
+        require(self.disc_learning_rate > 0, "disc_learning_rate", self.disc_learning_rate, "> 0")
+        require(0 <= self.adam_beta1 < 1, "adam_beta1", self.adam_beta1, "in [0, 1)")
+        require(0 <= self.adam_beta2 < 1, "adam_beta2", self.adam_beta2, "in [0, 1)")
+        require(self.batch_size >= 2, "batch_size", self.batch_size, ">= 2")
+        require(self.epochs >= 0, "epochs", self.epochs, ">= 0")
+        require(self.patience >= 0, "patience", self.patience, ">= 0")
+        require(self.validation_runs >= 1, "validation_runs", self.validation_runs, ">= 1")
+        require(self.gradient_penalty >= 0, "gradient_penalty", self.gradient_penalty, ">= 0")
+        require(self.n_threads >= 1, "n_threads", self.n_threads, ">= 1")
+        check_holdout(self)
 
 
 def aae_feature_names(spec: PlantLike, config: AAEConfig) -> tuple[str, ...]:

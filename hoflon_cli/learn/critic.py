@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 import pandas as pd
 
-from hoflon_cli.config import config_from_dict, config_to_dict
+from hoflon_cli.config import config_from_dict, config_to_dict, require
 from hoflon_cli.errors import ArtifactError, DatasetError
 from hoflon_cli.learn.features import (
     as_matrix,
@@ -47,7 +47,10 @@ __all__ = [
     "train_critic",
     "fit_booster",
     "booster_predict",
+    "set_threads",
     "return_stats",
+    "check_booster",
+    "check_holdout",
     "Progress",
 ]
 
@@ -73,6 +76,9 @@ class BoosterConfig:
     """L2 regularisation on leaf weights."""
     min_child_weight: float = 1.0
     """Minimum summed hessian (weight) in a leaf."""
+
+    def __post_init__(self) -> None:
+        check_booster(self)
 
 
 @dataclass(frozen=True)
@@ -103,8 +109,13 @@ class CriticConfig:
     """If > 0, hold out ceil(fraction · n_runs) final runs instead of holdout_runs."""
     row_split_r2: bool = False
     """Also fit a second model on a row-random 80/20 split and report its (leaky) R²."""
-    n_jobs: int = 0
-    """XGBoost threads; 0 means all cores."""
+    n_jobs: int = 1
+    """XGBoost threads for training and prediction; 0 means all cores (slow when shared)."""
+
+    def __post_init__(self) -> None:
+        require(0.0 <= self.gamma <= 1.0, "gamma", self.gamma, "in [0, 1]")
+        check_booster(self)
+        check_holdout(self)
 
     @property
     def booster(self) -> BoosterConfig:
@@ -118,6 +129,29 @@ class CriticConfig:
             reg_lambda=self.reg_lambda,
             min_child_weight=self.min_child_weight,
         )
+
+
+def check_booster(config: Any) -> None:
+    """Range checks shared by every config with tree hyper-parameters."""
+    require(config.n_estimators >= 1, "n_estimators", config.n_estimators, ">= 1")
+    require(config.learning_rate > 0, "learning_rate", config.learning_rate, "> 0")
+    require(config.max_depth >= 0, "max_depth", config.max_depth, ">= 0")
+    require(0 < config.subsample <= 1, "subsample", config.subsample, "in (0, 1]")
+    require(
+        0 < config.colsample_bytree <= 1, "colsample_bytree", config.colsample_bytree, "in (0, 1]"
+    )
+    require(config.reg_lambda >= 0, "reg_lambda", config.reg_lambda, ">= 0")
+    require(config.min_child_weight >= 0, "min_child_weight", config.min_child_weight, ">= 0")
+
+
+def check_holdout(config: Any) -> None:
+    """Range checks of the hold-out split and thread count shared by the training configs."""
+    require(config.holdout_runs >= 1, "holdout_runs", config.holdout_runs, ">= 1")
+    require(
+        0 <= config.holdout_fraction < 1, "holdout_fraction", config.holdout_fraction, "in [0, 1)"
+    )
+    if hasattr(config, "n_jobs"):
+        require(config.n_jobs >= 0, "n_jobs", config.n_jobs, ">= 0")
 
 
 # ------------------------------------------------------------------------- XGBoost plumbing
@@ -164,6 +198,11 @@ def fit_booster(
     return xgboost.train(
         params, dtrain, num_boost_round=config.n_estimators, callbacks=callbacks, verbose_eval=False
     )
+
+
+def set_threads(booster: xgboost.Booster, n_jobs: int) -> None:
+    """Threads a booster predicts with (XGBoost does not store them in the model file)."""
+    booster.set_param({"nthread": int(n_jobs) if n_jobs > 0 else 0})
 
 
 def booster_predict(booster: xgboost.Booster, X: np.ndarray) -> np.ndarray:
@@ -261,7 +300,12 @@ class QCritic:
 
     @classmethod
     def load(
-        cls, directory: Path | str, *, plant: Any = None, features: Sequence[str] | None = None
+        cls,
+        directory: Path | str,
+        *,
+        plant: Any = None,
+        features: Sequence[str] | None = None,
+        n_jobs: int | None = None,
     ) -> QCritic:
         """Load a saved critic, refusing another plant or feature spec.
 
@@ -269,6 +313,7 @@ class QCritic:
             directory: Directory written by :meth:`save`.
             plant: Expected plant id (or a spec with ``.id``); None skips the check.
             features: Expected feature names in order; None skips the check.
+            n_jobs: Prediction threads (0: all cores); None uses the saved config's n_jobs.
 
         Raises:
             ArtifactError: Missing/corrupt files, another plant, other features.
@@ -294,6 +339,7 @@ class QCritic:
                 f"'{directory}/model.ubj' has {booster.num_features()} features, "
                 f"model.json lists {len(model.features)}"
             )
+        set_threads(booster, model.config.n_jobs if n_jobs is None else n_jobs)
         model.booster_ = booster
         model.n_features_in_ = len(model.features)
         model.return_stats_ = dict(meta["return_stats"])

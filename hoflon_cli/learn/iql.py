@@ -27,9 +27,16 @@ from typing import TYPE_CHECKING, Any, Literal
 import numpy as np
 import pandas as pd
 
-from hoflon_cli.config import config_from_dict, config_to_dict
+from hoflon_cli.config import config_from_dict, config_to_dict, require
 from hoflon_cli.errors import ArtifactError, DatasetError
-from hoflon_cli.learn.critic import BoosterConfig, Progress, booster_predict, fit_booster
+from hoflon_cli.learn.critic import (
+    BoosterConfig,
+    Progress,
+    booster_predict,
+    check_holdout,
+    fit_booster,
+    set_threads,
+)
 from hoflon_cli.learn.features import (
     as_matrix,
     check_model_identity,
@@ -141,8 +148,18 @@ class IQLConfig:
     """Number of final runs held out for diagnostics (used when holdout_fraction is 0)."""
     holdout_fraction: float = 0.0
     """If > 0, hold out ceil(fraction · n_runs) final runs instead of holdout_runs."""
-    n_jobs: int = 0
-    """XGBoost threads; 0 means all cores."""
+    n_jobs: int = 1
+    """XGBoost threads for training and prediction; 0 means all cores (slow when shared)."""
+
+    def __post_init__(self) -> None:
+        require(0.0 <= self.gamma <= 1.0, "gamma", self.gamma, "in [0, 1]")
+        require(0.0 < self.tau < 1.0, "tau", self.tau, "in (0, 1)")
+        require(self.beta > 0, "beta", self.beta, "> 0")
+        require(self.w_max > 0, "w_max", self.w_max, "> 0")
+        require(self.advantage_clip >= 0, "advantage_clip", self.advantage_clip, ">= 0")
+        require(self.n_outer >= 1, "n_outer", self.n_outer, ">= 1")
+        require(self.n_irls >= 1, "n_irls", self.n_irls, ">= 1")
+        check_holdout(self)
 
 
 def iql_stage_count(config: IQLConfig, n_actions: int) -> int:
@@ -217,8 +234,6 @@ class IQLPolicyModel:
             progress: ``progress(stage, stage_name=...)`` after each booster fit.
         """
         cfg = self.config
-        if cfg.n_outer < 1 or cfg.n_irls < 1:
-            raise ValueError("IQL needs n_outer >= 1 and n_irls >= 1")
         S = as_matrix(states, self.state_features)
         A = as_matrix(actions, self.actions)
         rewards = np.asarray(rewards, dtype=np.float64)
@@ -249,7 +264,7 @@ class IQLPolicyModel:
                 )
                 v_pred = booster_predict(booster, S)
                 report(f"{label} irls {round_index + 1}")
-            assert v_pred is not None  # n_irls >= 1 was checked
+            assert v_pred is not None  # IQLConfig guarantees n_irls >= 1
             return booster, v_pred
 
         if cfg.q_init == "mc_return":
@@ -393,8 +408,11 @@ class IQLPolicyModel:
         plant: Any = None,
         features: Sequence[str] | None = None,
         actions: Sequence[Any] | None = None,
+        n_jobs: int | None = None,
     ) -> IQLPolicyModel:
         """Load a saved IQL model, refusing another plant, state features or actions.
+
+        ``n_jobs`` sets the prediction threads (0: all cores; None: the saved config's).
 
         Raises:
             ArtifactError: Missing/corrupt files, another plant, other features or actions.
@@ -424,6 +442,7 @@ class IQLPolicyModel:
             except xgboost.core.XGBoostError as err:
                 first = str(err).strip().splitlines()[0] if str(err).strip() else "unreadable"
                 raise ArtifactError(f"cannot load '{directory / filename}': {first}") from None
+            set_threads(booster, model.config.n_jobs if n_jobs is None else n_jobs)
             boosters.append(booster)
         model.q_booster_, model.v_booster_ = boosters[0], boosters[1]
         model.policy_boosters_ = boosters[2:]
