@@ -151,7 +151,8 @@ def train_critic(
 
     Reports R² on whole held-out runs. Example: hoflon train-critic --plant poly --dataset latest
     """
-    from hoflon_cli.learn.critic import CriticConfig, train_critic as fit
+    from hoflon_cli.learn.critic import CriticConfig
+    from hoflon_cli.learn.critic import train_critic as fit
 
     _train(
         ctx,
@@ -208,7 +209,8 @@ def train_aae(
     Shows reconstruction and adversarial losses per epoch and the test MSE on held-out runs.
     Example: hoflon train-aae --plant paper
     """
-    from hoflon_cli.learn.aae import AAEConfig, train_aae as fit
+    from hoflon_cli.learn.aae import AAEConfig
+    from hoflon_cli.learn.aae import train_aae as fit
 
     _train(
         ctx,
@@ -247,7 +249,8 @@ def train_iql(
 
     Reports the policy's hold-out R² per action. Example: hoflon train-iql --plant poly
     """
-    from hoflon_cli.learn.iql import IQLConfig, iql_stage_count, train_iql as fit
+    from hoflon_cli.learn.iql import IQLConfig, iql_stage_count
+    from hoflon_cli.learn.iql import train_iql as fit
 
     _train(
         ctx,
