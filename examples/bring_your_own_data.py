@@ -33,8 +33,9 @@ def convert(csv_path: Path, out_path: Path, plant: str = "poly") -> pd.DataFrame
     spec = get_plant_spec(plant)
     frame = pd.read_csv(csv_path).rename(columns=RENAME)
     for name in ("P", "T"):  # physical -> scaled, using the one source of truth
-        frame[name] = spec.signal(name).to_scaled(frame[name].to_numpy())
-    frame = validate_dataset(frame[list(spec.columns)], spec, source=str(csv_path))
+        if name in frame:
+            frame[name] = spec.signal(name).to_scaled(frame[name].to_numpy())
+    frame = validate_dataset(frame, spec, source=str(csv_path))
     write_dataset(frame, {"plant": spec.id, "source": str(csv_path)}, out_path)
     return frame
 
