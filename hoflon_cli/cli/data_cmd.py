@@ -7,7 +7,14 @@ from typing import Any
 
 import typer
 
-from hoflon_cli.cli.common import console, emit, err_console, open_store, plant_spec
+from hoflon_cli.cli.common import (
+    console,
+    emit,
+    err_console,
+    open_store,
+    plant_spec,
+    tag_new_artifact,
+)
 from hoflon_cli.cli.common import progress as progress_bar
 from hoflon_cli.errors import HoflonError, PlantError
 
@@ -33,6 +40,22 @@ def _parse_action(text: str, spec: Any) -> list[float]:
                 f"[{signal.low:g}, {signal.high:g}] (scaled units)"
             )
     return values
+
+
+PLOT_SUFFIXES = (".png", ".pdf")
+
+
+def _check_output(path: Path, option: str, suffixes: tuple[str, ...] | None = None) -> None:
+    """Refuse an output path that cannot be written, before any work is done."""
+    if path.is_dir():
+        raise HoflonError(f"{option} {path} is a directory; give a file name")
+    if not path.parent.is_dir():
+        raise HoflonError(f"{option} {path}: the directory {path.parent} does not exist")
+    if suffixes is not None and path.suffix.lower() not in suffixes:
+        raise HoflonError(
+            f"{option} {path}: unsupported file type '{path.suffix or '(none)'}' "
+            f"(use {' or '.join(suffixes)})"
+        )
 
 
 def _summary_render(title: str, rows: list[tuple[str, str]]) -> None:
@@ -62,7 +85,9 @@ def simulate(
         help="With --policy constant: scaled action, comma-separated (e.g. 0.5,0.5).",
     ),
     out: Path = typer.Option(None, "--out", help="Write the trajectory as Parquet here."),
-    plot: Path = typer.Option(None, "--plot", help="Save a PNG of CVs (with set-points) and MVs."),
+    plot: Path = typer.Option(
+        None, "--plot", help="Save a PNG (or PDF) of CVs (with set-points) and MVs."
+    ),
 ) -> None:
     """Run one episode of a plant and print a summary in physical units.
 
@@ -82,6 +107,10 @@ def simulate(
     if policy == "constant" and constant is None:
         names = ",".join(s.name for s in spec.actions)
         raise HoflonError(f"--policy constant needs --action ({names}, scaled units)")
+    if out is not None:
+        _check_output(out, "--out")
+    if plot is not None:
+        _check_output(plot, "--plot", PLOT_SUFFIXES)
     frame = simulate_episode(spec, policy=policy, seed=seed, n_steps=steps, action=constant)
     metrics = episode_metrics(frame, spec).iloc[0]
     last = frame.iloc[-1]
@@ -138,6 +167,14 @@ def generate_data(
     tag: str = typer.Option(
         None, "--tag", help="Also tag the new dataset artifact with this name."
     ),
+    backend: str = typer.Option(
+        "local", "--backend", help="Where chunks run: local (joblib) or dask (same results)."
+    ),
+    scheduler: str = typer.Option(
+        None,
+        "--scheduler",
+        help="Dask scheduler address (with --backend dask; default: a local cluster).",
+    ),
 ) -> None:
     """Generate the historical dataset of randomized-gain PI runs as a dataset artifact.
 
@@ -157,8 +194,11 @@ def generate_data(
         from hoflon_cli.store import check_tag_name
 
         check_tag_name(tag)
+        store.tags("dataset", spec.id)  # a corrupt tags file fails now, not after the commit
     with progress_bar(f"{spec.short}: generating", total=runs) as advance:
-        generated = generate_dataset(spec, runs, seed, jobs=jobs, progress=advance)
+        generated = generate_dataset(
+            spec, runs, seed, jobs=jobs, progress=advance, backend=backend, scheduler=scheduler
+        )
     per_run = episode_metrics(generated.frame, spec)
     summary = summarize(per_run, spec)
     metrics = {
@@ -181,7 +221,7 @@ def generate_data(
         writer.extra["plant_spec"] = spec.to_dict()
     artifact = writer.artifact
     if tag is not None:
-        store.tag(artifact.id, tag)
+        tag_new_artifact(store, artifact.id, tag)
     result = {"artifact": artifact.id, "path": str(artifact.path), "tag": tag, **metrics}
 
     def render() -> None:

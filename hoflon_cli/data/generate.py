@@ -90,6 +90,8 @@ def generate_dataset(
     plant_params: dict[str, Any] | None = None,
     randomize_gains: bool = True,
     n_chunks: int | None = None,
+    backend: str = "local",
+    scheduler: str | None = None,
 ) -> GeneratedDataset:
     """Simulate ``n_runs`` historical PI runs of ``plant``.
 
@@ -104,6 +106,8 @@ def generate_dataset(
         randomize_gains: False runs every episode with the base gains.
         n_chunks: number of batches to split the runs into (default: ``jobs``); more chunks give
             finer progress at some speed cost. Does not change the result.
+        backend: "local" (joblib) or "dask" (see :func:`hoflon_cli.parallel.run_chunks`).
+        scheduler: Dask scheduler address; None starts a local cluster of ``jobs`` workers.
 
     Returns:
         A :class:`GeneratedDataset` (frame with ``spec.columns``; metadata).
@@ -115,23 +119,15 @@ def generate_dataset(
     n_chunks = min(n_runs, jobs if n_chunks is None else _check_int("chunks", n_chunks, 1))
     bounds = _chunk_bounds(n_runs, n_chunks)
 
-    parts: list[tuple[pd.DataFrame, list[dict[str, Any]]]] = []
-    if jobs == 1 or len(bounds) == 1:
-        for lo, hi in bounds:
-            parts.append(_run_chunk(sim, seed, n_runs, lo, hi, randomize_gains))
-            if progress is not None:
-                progress(hi - lo)
-    else:
-        from joblib import Parallel, delayed
+    from hoflon_cli.parallel import run_chunks
 
-        tasks = (
-            delayed(_run_chunk)(sim, seed, n_runs, lo, hi, randomize_gains) for lo, hi in bounds
-        )
-        results = Parallel(n_jobs=min(jobs, len(bounds)), return_as="generator")(tasks)
-        for (lo, hi), part in zip(bounds, results, strict=True):
-            parts.append(part)
-            if progress is not None:
-                progress(hi - lo)
+    tasks = [(sim, seed, n_runs, lo, hi, randomize_gains) for lo, hi in bounds]
+    parts: list[tuple[pd.DataFrame, list[dict[str, Any]]]] = []
+    results = run_chunks(_run_chunk, tasks, jobs=jobs, backend=backend, scheduler=scheduler)
+    for (lo, hi), part in zip(bounds, results, strict=True):
+        parts.append(part)
+        if progress is not None:
+            progress(hi - lo)
 
     import pandas as pd
 
