@@ -97,18 +97,19 @@ def _percentiles(values: list[float]) -> dict[str, float]:
 def bench(plant: str, config: Any, frame: Any, critic: Any, aae: Any, n_states: int) -> dict:
     """Latency and objective of both solvers on ``n_states`` recorded states."""
     from hoflon_cli.control.controller import initial_action, objective_scales
-    from hoflon_cli.control.objective import Objective
-    from hoflon_cli.control.solvers import BatchedSolver, PortfolioSolver, critic_action_knots
+    from hoflon_cli.control.objective import Objective, critic_action_knots
+    from hoflon_cli.control.solvers import BatchedSolver, PortfolioSolver
     from hoflon_cli.plants.registry import get_plant_spec
 
     spec = get_plant_spec(plant)
     scales = objective_scales(critic, aae, config)
-    objective = Objective(spec, critic, aae, phi_space=config.phi_space, scales=scales)
+    knots = critic_action_knots(critic, spec)
+    objective = Objective(spec, critic, aae, phi_space=config.phi_space, scales=scales, knots=knots)
     states = _states(frame, spec, n_states, initial_action(spec, config), seed=1)
     t = config.transient
     weights = np.tile([t.w_q, t.w_ae, t.w_du], (n_states, 1))
-    knots = critic_action_knots(critic, spec) if config.batched.warp == "critic" else None
-    batched = BatchedSolver(config.batched, spec.action_low, spec.action_high, knots)
+    warp = knots if config.batched.warp == "critic" else None
+    batched = BatchedSolver(config.batched, spec.action_low, spec.action_high, warp)
     portfolio = PortfolioSolver(config.portfolio, spec.action_low, spec.action_high)
 
     def problem(rows: Any) -> Any:
@@ -136,8 +137,9 @@ def bench(plant: str, config: Any, frame: Any, critic: Any, aae: Any, n_states: 
     rescored = problem(every).evaluate(np.stack([fast_a, slow_a], axis=1)).total
     fast_j, slow_j = rescored[:, 0], rescored[:, 1]
 
+    lockstep = problem(every)
     started = time.perf_counter()
-    batched.solve(problem(every), states["previous"])
+    batched.solve(lockstep, states["previous"])
     lockstep_ms = 1e3 * (time.perf_counter() - started) / n_states
 
     X = objective.critic_layout.with_actions(
@@ -164,6 +166,7 @@ def bench(plant: str, config: Any, frame: Any, critic: Any, aae: Any, n_states: 
         "batched": {
             **fast_stats,
             "rows_per_step": batched.rows_per_step,
+            "critic_rows_per_step": lockstep.n_critic_rows / n_states,
             "model_calls_per_step": 1 + config.batched.refine_rounds,
             "lockstep_ms_per_state": lockstep_ms,
             "mean_objective": float(fast_j.mean()),
@@ -179,6 +182,9 @@ def bench(plant: str, config: Any, frame: Any, critic: Any, aae: Any, n_states: 
         "fraction_fast_ge_portfolio": float(np.mean(fast_j >= slow_j - 1e-9)),
         "mean_objective_gap": float(np.mean(fast_j - slow_j)),
         "worst_objective_gap": float(np.min(fast_j - slow_j)),
+        "fraction_fast_ge_portfolio_rel1e-4": float(
+            np.mean(fast_j >= slow_j - 1e-4 * np.maximum(np.abs(slow_j), 1.0))
+        ),
         "critic_us_per_row": per_row_us,
         "critic_single_row_ms": single_row_ms,
     }

@@ -135,3 +135,55 @@ def test_simulator_faults_end_an_episode_with_a_status():
     failed = status[status == "failed"].index
     assert not rollout.frame["run_id"].isin(failed).any()
     assert rollout.summary()["n_not_ok"] == int((np.abs(x0) > 0.05).sum())
+
+
+@pytest.fixture(scope="module")
+def small_models():
+    """A tiny-but-real critic, AAE and IQL policy (small profile) on a 4-run paper dataset."""
+    from hoflon_cli.config import load_config
+    from hoflon_cli.data.generate import generate_dataset
+    from hoflon_cli.learn.aae import AAEConfig, train_aae
+    from hoflon_cli.learn.critic import CriticConfig, train_critic
+    from hoflon_cli.learn.iql import IQLConfig, train_iql
+
+    frame = generate_dataset("paper", 4, seed=0).frame
+    critic, _ = train_critic(
+        frame, PAPER, load_config(CriticConfig, "paper", "critic", profile="small")
+    )
+    aae, _ = train_aae(frame, PAPER, load_config(AAEConfig, "paper", "aae", profile="small"))
+    iql, _ = train_iql(frame, PAPER, load_config(IQLConfig, "paper", "iql", profile="small"))
+    return critic, aae, iql
+
+
+def test_real_models_jobs_independence_and_logged_terms(small_models):
+    critic, aae, _ = small_models
+    config = ControlConfig(
+        w_q=0.5313,
+        w_ae=5.0,
+        w_du=11.04,
+        phi_space="scaled",
+        batched=SMALL,
+        initial_action=(0.0, 0.0, 0.0, 0.5),
+    )
+    controller = HoflonController(PAPER, critic, aae, config)
+    one = evaluate(PAPER, controller, 3, seed=4, n_steps=8, chunk_size=3).frame
+    two = evaluate(PAPER, controller, 3, seed=4, n_steps=8, chunk_size=1, jobs=2).frame
+    pd.testing.assert_frame_equal(one.drop(columns=["solve_ms"]), two.drop(columns=["solve_ms"]))
+    # the logged critic value is the critic at the logged row
+    rows = one[list(PAPER.critic_features)].to_numpy()
+    np.testing.assert_allclose(one["q_hat"], critic.predict(rows), rtol=0, atol=1e-9)
+
+
+def test_iql_wrapper_with_a_real_policy(small_models):
+    from hoflon_cli.control.iql_policy import IQLController
+
+    _, _, iql = small_models
+    rollout = evaluate(PAPER, IQLController(PAPER, iql), 2, seed=0, n_steps=6)
+    frame = rollout.frame
+    states = frame[list(PAPER.state_features)].to_numpy()
+    actions = frame[list(PAPER.action_names)].to_numpy()
+    assert np.all(np.abs(actions) <= 1)
+    # where no action is on a bound, the logged state is the one the policy saw
+    inside = np.all(np.abs(actions) < 1, axis=1)
+    np.testing.assert_allclose(iql.predict_actions(states[inside]), actions[inside], atol=1e-12)
+    assert (rollout.episodes["status"] == "ok").all()

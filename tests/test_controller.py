@@ -215,3 +215,19 @@ def test_iql_wrapper_clips_and_holds_integrators():
     np.testing.assert_allclose(
         traj.integrators[:, -1, 1], traj.errors[:, :, 1].sum(axis=1) * 1800 / 1000
     )
+
+
+def test_control_config_round_trips_through_a_dict():
+    from hoflon_cli.config import config_to_dict
+    from hoflon_cli.control.config import control_config_from_dict
+
+    config = ControlConfig(
+        w_ae=5.0,
+        settled_w_du=15.04,
+        corridor=(0.1, 0.2, 0.3),
+        phi_space="scaled",
+        batched=BatchedSolverConfig(global_points=16, cloud_radii=(0.05,)),
+    )
+    assert control_config_from_dict(config_to_dict(config)) == config
+    with pytest.raises(ConfigError, match="warp"):
+        ControlConfig(batched=BatchedSolverConfig(warp="rank"))  # type: ignore[arg-type]

@@ -9,6 +9,7 @@ from hoflon_cli.control.objective import (
     FeatureLayout,
     Objective,
     ObjectiveScales,
+    critic_action_knots,
     objective_terms,
 )
 from hoflon_cli.errors import ArtifactError
@@ -139,3 +140,65 @@ def test_evaluate_one_matches_batch():
 def test_layout_rejects_unknown_feature():
     with pytest.raises(ArtifactError, match="'bogus'"):
         FeatureLayout(POLY, ("M", "bogus"), "critic")
+
+
+class TinyXGBCritic:
+    """A 20-tree XGBoost critic on synthetic poly rows (has ``booster_`` like QCritic)."""
+
+    features = POLY.critic_features
+
+    def __init__(self) -> None:
+        import xgboost
+
+        rng = np.random.default_rng(0)
+        X = rng.uniform(0, 1, (400, len(self.features)))
+        X[:, -1] = rng.uniform(0.50, 0.54, 400)  # u_Tc in its sliver
+        y = 50 * X[:, -2] + 400 * np.sin(60 * X[:, -1]) + 10 * X[:, 7]
+        params = {"max_depth": 4, "eta": 0.3, "tree_method": "hist", "nthread": 1, "seed": 0}
+        self.booster_ = xgboost.train(params, xgboost.DMatrix(X, label=y), num_boost_round=20)
+
+    def predict(self, X):
+        return np.asarray(self.booster_.inplace_predict(np.asarray(X)), dtype=np.float64)
+
+
+def test_critic_action_knots_are_the_split_thresholds():
+    critic = TinyXGBCritic()
+    knots = critic_action_knots(critic, POLY)
+    table = critic.booster_.trees_to_dataframe()
+    for j, name in enumerate(POLY.action_names):
+        column = f"f{list(POLY.critic_features).index(name)}"
+        expected = np.unique(table.loc[table["Feature"] == column, "Split"].to_numpy())
+        np.testing.assert_allclose(knots[j], expected, rtol=1e-7)
+    assert len(knots[1]) > 3 and np.all((knots[1] > 0.49) & (knots[1] < 0.55))
+    assert critic_action_knots(LinearCritic(), POLY) is None
+
+
+def test_cell_sharing_is_exact_even_on_thresholds():
+    critic = TinyXGBCritic()
+    knots = critic_action_knots(critic, POLY)
+    centre = np.zeros(9)
+    objective = Objective(POLY, critic, DistanceManifold(centre), knots=knots)
+    rng = np.random.default_rng(1)
+    n, m = 3, 300
+    candidates = rng.uniform(0, 1, (n, m, 2))
+    candidates[..., 1] = rng.uniform(0.49, 0.55, (n, m))
+    # on a threshold, one float32 ulp either side, and on the bounds
+    t = rng.choice(knots[1], (n, 60)).astype(np.float32)
+    candidates[:, :20, 1] = t[:, :20]
+    candidates[:, 20:40, 1] = np.nextafter(t[:, 20:40], np.float32(0))
+    candidates[:, 40:60, 1] = np.nextafter(t[:, 40:60], np.float32(1))
+    candidates[:, 60:70, 0] = 1.0
+    candidates[:, 70:80] = candidates[:, 60:70]  # exact duplicates share a row
+    obs = rng.uniform(0, 1, (n, 5))
+    problem = objective.problem(
+        obs,
+        rng.uniform(0, 1, (n, 2)),
+        rng.uniform(0, 1, (n, 2)),
+        np.zeros((n, 2)),
+        np.tile([1.0, 0.0, 0.0], (n, 1)),
+        np.zeros((n, 2)),
+    )
+    shared = problem.evaluate(candidates).q_hat
+    rows = objective.critic_layout.with_actions(problem._critic_base, candidates)
+    np.testing.assert_array_equal(shared.reshape(-1), critic.predict(rows))
+    assert problem.n_critic_rows < n * m

@@ -8,6 +8,7 @@ import pytest
 from hoflon_cli.control.config import BatchedSolverConfig, ControlConfig, PortfolioConfig
 from hoflon_cli.control.objective import Objective
 from hoflon_cli.control.solvers import (
+    ActionWarp,
     BatchedSolver,
     PortfolioSolver,
     line_pattern,
@@ -191,3 +192,28 @@ def test_batched_is_no_worse_than_the_portfolio_on_random_states(seed):
     slow = portfolio.solve(_problem(states, start, critic), start).terms.total
     # quantised bowls: both reach the top plateau, up to the smooth manifold term
     assert np.all(fast >= slow - 1e-3)
+
+
+def test_action_warp_spreads_the_critic_cells_evenly():
+    knots = [np.array([0.2, 0.4]), np.array([0.50, 0.51, 0.52, 0.53])]
+    warp = ActionWarp(np.array([0.0, 0.0]), np.array([1.0, 1.0]), knots)
+    assert warp.n_cells == (3, 5)
+    z = np.array([[1 / 3, 0.2], [2 / 3, 0.8], [0.0, 1.0]])
+    np.testing.assert_allclose(warp.to_action(z), [[0.2, 0.50], [0.4, 0.53], [0.0, 1.0]])
+    a = np.array([[0.3, 0.515], [0.9, 0.75]])
+    np.testing.assert_allclose(warp.to_action(warp.to_search(a)), a)
+    plain = ActionWarp(np.array([-1.0]), np.array([1.0]))
+    np.testing.assert_allclose(plain.to_search(np.array([[0.0]])), [[0.5]])
+
+
+def test_warped_search_resolves_the_sliver():
+    # knots concentrated in the u_Tc sliver, as a hist-booster critic's thresholds are
+    knots = [np.linspace(0.02, 0.98, 60), np.linspace(0.501, 0.539, 200)]
+    states = np.array([[0.6, 0.55]])  # peak at u_I = 0.6, u_Tc = 0.522
+    start = np.array([[0.9, 0.505]])
+    # the stand-in bowl is smooth, not a tree ensemble: no in-cell polish
+    config = BatchedSolverConfig(polish_rounds=0)
+    solver = BatchedSolver(config, POLY.action_low, POLY.action_high, knots)
+    result = solver.solve(_problem(states, start), start)
+    assert abs(result.actions[0, 0] - 0.6) < 0.01
+    assert abs(result.actions[0, 1] - 0.522) < 5e-4

@@ -20,7 +20,6 @@ observations, actions or rewards turn non-finite keeps its rows with status ``no
 
 from __future__ import annotations
 
-import copy
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -53,7 +52,7 @@ VALIDATION_SPAWN_KEY = 0x76616C69
 """First spawn-key entry of validation episodes used to choose weights ("vali")."""
 _SPAWN_KEYS = {"evaluation": EVALUATION_SPAWN_KEY, "validation": VALIDATION_SPAWN_KEY}
 
-DEFAULT_CHUNK_SIZE = 25
+DEFAULT_CHUNK_SIZE = 50
 """Episodes per lockstep batch (large enough to amortise model calls, fixed for determinism)."""
 
 STATUS_OK = "ok"
@@ -195,8 +194,9 @@ def evaluate(
 
     Args:
         spec: The plant (name, spec, or a Plant instance).
-        policy: A lockstep Policy (``reset(rngs)``, ``act(obs)``, ``features``); it is copied
-            for each chunk, so the caller's instance is left as it was.
+        policy: A lockstep Policy (``reset(rngs)``, ``act(obs)``, ``features``). It is reset
+            for every chunk (its memory lives on the instance); with ``jobs > 1`` each worker
+            gets a pickled copy. After a ``jobs=1`` call it holds the last chunk's state.
         n_episodes: Number of episodes (run ids 0 … n−1).
         seed: Root seed; episode i uses the ``purpose`` stream (module docstring).
         jobs: joblib workers for the chunks (results do not depend on it).
@@ -236,7 +236,7 @@ def evaluate(
     results: list[_ChunkResult] = []
     if jobs == 1 or len(tasks) == 1:
         for plant_, chunk_seeds, ids in tasks:
-            results.append(_run_chunk(plant_, copy.deepcopy(policy), chunk_seeds, ids, None))
+            results.append(_run_chunk(plant_, policy, chunk_seeds, ids, None))
             if progress is not None:
                 progress(len(ids))
     else:

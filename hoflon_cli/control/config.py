@@ -20,7 +20,13 @@ from typing import Literal
 
 from hoflon_cli.errors import ConfigError
 
-__all__ = ["ControlConfig", "BatchedSolverConfig", "PortfolioConfig", "Weights"]
+__all__ = [
+    "ControlConfig",
+    "BatchedSolverConfig",
+    "PortfolioConfig",
+    "Weights",
+    "control_config_from_dict",
+]
 
 
 @dataclass(frozen=True)
@@ -48,7 +54,7 @@ class BatchedSolverConfig:
     """Search in the critic's split-threshold ranks ("critic") or in the plain box ("none")."""
     global_points: int = 48
     """Candidates spread over the whole box in round 0 (a fixed low-discrepancy set)."""
-    line_radius: float = 0.25
+    line_radius: float = 0.5
     """Largest single-action move of the round-0 line scans through the warm start."""
     line_steps: int = 6
     """Moves per direction and action in a line scan: radius·2^−t for t = 0 … line_steps−1."""
@@ -56,14 +62,20 @@ class BatchedSolverConfig:
     """Half-widths of the round-0 clouds of joint moves around the warm start."""
     cloud_points: int = 16
     """Candidates per round-0 cloud."""
-    refine_rounds: int = 5
-    """Rounds of refinement around the best candidate so far."""
+    refine_rounds: int = 8
+    """Rounds of refinement around the best candidates so far."""
+    refine_starts: int = 2
+    """Independent refinements, started from the best round-0 candidates."""
     refine_line_steps: int = 3
     """Moves per direction and action in a refinement line scan."""
     refine_shrink: float = 0.25
     """Factor applied to an action's line radius after a round without improvement along it."""
     refine_cloud_points: int = 4
     """Joint moves per refinement round (within the current line radii)."""
+    polish_rounds: int = 8
+    """Final rounds inside the winner's critic cell (AAE only; needs the critic's knots)."""
+    polish_steps: int = 2
+    """Moves per direction and action in a polish round."""
     pattern_seed: int = 0
     """Seed of the fixed candidate pattern (the pattern is the same at every step)."""
 
@@ -148,6 +160,8 @@ class ControlConfig:
             raise ConfigError(f"unknown portfolio method '{unknown[0]}' in [control.portfolio]")
         b = self.batched
         counts = (
+            b.polish_rounds,
+            b.polish_steps,
             b.global_points,
             b.line_steps,
             b.refine_line_steps,
@@ -178,3 +192,16 @@ class ControlConfig:
             pick(self.settled_w_ae, self.w_ae),
             pick(self.settled_w_du, self.w_du),
         )
+
+
+def control_config_from_dict(data: dict) -> ControlConfig:
+    """Rebuild a :class:`ControlConfig` from ``config_to_dict`` output (e.g. a manifest).
+
+    ``None`` values (settled weights equal to the transient ones) are dropped first, since a
+    TOML/typed layer cannot hold them.
+    """
+    from hoflon_cli.config import config_from_dict
+
+    return config_from_dict(
+        ControlConfig, {k: v for k, v in data.items() if v is not None}, "saved control config"
+    )

@@ -31,8 +31,9 @@ from hoflon_cli.control.objective import (
     Objective,
     ObjectiveScales,
     ObjectiveTerms,
+    critic_action_knots,
 )
-from hoflon_cli.control.solvers import critic_action_knots, make_solver
+from hoflon_cli.control.solvers import make_solver
 from hoflon_cli.errors import ArtifactError, ConfigError, PlantError
 
 if TYPE_CHECKING:
@@ -200,13 +201,13 @@ class HoflonController:
         if len(spec.integrators) != spec.n_actions:
             raise PlantError(f"plant {spec.short}: HOFLON needs one integrator per action")
         self.scales = scales if scales is not None else objective_scales(critic, aae, self.config)
+        # the critic's split thresholds: exact cell sharing and the batched solver's warp
+        knots = critic_action_knots(critic, spec)
         self.objective = Objective(
-            spec, critic, aae, phi_space=self.config.phi_space, scales=self.scales
+            spec, critic, aae, phi_space=self.config.phi_space, scales=self.scales, knots=knots
         )
-        knots = None
-        if self.config.solver == "batched" and self.config.batched.warp == "critic":
-            knots = critic_action_knots(critic, spec)
-        self.solver = make_solver(self.config, spec.action_low, spec.action_high, knots)
+        warp = knots if self.config.batched.warp == "critic" else None
+        self.solver = make_solver(self.config, spec.action_low, spec.action_high, warp)
         self.features = features if features is not None else loop_features_for(spec)
         self.schedule = WeightSchedule(self.config, len(spec.errors))
         self.initial = initial_action(spec, self.config)

@@ -12,7 +12,9 @@ candidate actions for all episodes with ONE critic prediction and ONE AAE pass.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+import sys
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Protocol
 
@@ -33,6 +35,7 @@ __all__ = [
     "FeatureLayout",
     "FeatureRows",
     "model_features",
+    "critic_action_knots",
     "Objective",
     "StepProblem",
 ]
@@ -40,6 +43,25 @@ __all__ = [
 
 MIN_AAE_ROWS = 8
 """Smallest batch handed to the AAE (see :meth:`Objective.phi_lat`)."""
+
+
+@contextmanager
+def _single_torch_thread() -> Iterator[None]:
+    """Run torch on one CPU thread (restored on exit), if torch is in use at all.
+
+    The AAE is a tiny MLP called on a few hundred rows: one thread is faster than two (much
+    faster on a busy machine) and gives the same numbers on any machine.
+    """
+    torch = sys.modules.get("torch")
+    if torch is None:
+        yield
+        return
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
 
 
 class CriticLike(Protocol):
@@ -269,6 +291,9 @@ class Objective:
         aae: Anything with ``reconstruction_error(X, space=...) -> (n,)`` on raw AAE rows.
         phi_space: "raw" (dataset units) or "scaled" (the AAE's [-1, 1] space).
         scales: Term divisors (see :class:`ObjectiveScales`).
+        knots: The critic's split thresholds on each action (:func:`critic_action_knots`). With
+            them, candidates of one episode that fall in the same cell of every action (and sit
+            on the same bounds) share one critic row: a tree ensemble cannot tell them apart.
     """
 
     def __init__(
@@ -279,6 +304,7 @@ class Objective:
         *,
         phi_space: str = "raw",
         scales: ObjectiveScales | None = None,
+        knots: Sequence[np.ndarray] | None = None,
     ) -> None:
         self.spec = spec
         self.critic = critic
@@ -291,10 +317,56 @@ class Objective:
         self.aae_layout = FeatureLayout(spec, model_features(aae, spec.aae_features), "AAE")
         self.low = spec.action_low
         self.high = spec.action_high
+        self.knots = None
+        if knots is not None:
+            # XGBoost compares float32(x) < threshold: cells are counted in float32
+            self.knots = [np.unique(np.asarray(k, dtype=np.float32)) for k in knots]
 
     def q_hat(self, rows: np.ndarray) -> np.ndarray:
         """Critic predictions for critic rows, as float64."""
         return np.asarray(self.critic.predict(rows), dtype=np.float64).reshape(len(rows))
+
+    def cell_keys(self, candidates: np.ndarray) -> np.ndarray | None:
+        """One integer per candidate (n, m, d) naming its episode, critic cell and bound flags.
+
+        Two candidates with equal keys have identical critic rows up to values the critic cannot
+        distinguish: for every split threshold t on action j, ``t <= a_j`` holds for both or for
+        neither (the cell index is the count of thresholds at or below float32(a_j)), and the
+        same actions sit on a bound (so the same integrators are held). None without knots.
+        """
+        if self.knots is None:
+            return None
+        n, m, d = candidates.shape
+        flat = candidates.reshape(n * m, d)
+        single = np.float32(0)
+        columns = [np.repeat(np.arange(n, dtype=np.int64), m)]
+        radices = [n]
+        for j, knots in enumerate(self.knots):
+            values = flat[:, j].astype(type(single))
+            columns.append(np.searchsorted(knots, values, side="right").astype(np.int64))
+            radices.append(len(knots) + 1)
+        on_bound = (flat <= self.low) | (flat >= self.high)
+        columns.append(on_bound.astype(np.int64) @ (1 << np.arange(d, dtype=np.int64)))
+        radices.append(1 << d)
+        if int(np.prod(np.array(radices, dtype=object))) >= 2**62:  # too many cells: tuples
+            stacked = np.stack(columns, axis=1)
+            return np.unique(stacked, axis=0, return_inverse=True)[1].reshape(-1)
+        key = np.zeros(n * m, dtype=np.int64)
+        for column, radix in zip(columns, radices, strict=True):
+            key = key * radix + column
+        return key
+
+    def q_hat_candidates(self, rows: np.ndarray, candidates: np.ndarray) -> tuple[np.ndarray, int]:
+        """Critic values of candidate rows, predicting each distinct cell once.
+
+        Returns:
+            (values (n·m,), number of rows the critic actually predicted).
+        """
+        keys = self.cell_keys(candidates)
+        if keys is None:
+            return self.q_hat(rows), len(rows)
+        _, first, inverse = np.unique(keys, return_index=True, return_inverse=True)
+        return self.q_hat(rows[first])[inverse.reshape(-1)], len(first)
 
     def phi_lat(self, rows: np.ndarray) -> np.ndarray:
         """φ_lat for AAE rows in the configured space, as float64.
@@ -306,7 +378,8 @@ class Objective:
         n = len(rows)
         if 0 < n < MIN_AAE_ROWS:
             rows = np.concatenate([rows, np.repeat(rows[-1:], MIN_AAE_ROWS - n, axis=0)])
-        values = self.aae.reconstruction_error(rows, space=self.phi_space)
+        with _single_torch_thread():
+            values = self.aae.reconstruction_error(rows, space=self.phi_space)
         return np.asarray(values, dtype=np.float64).reshape(len(rows))[:n]
 
     def problem(
@@ -344,7 +417,8 @@ class StepProblem:
         n: Number of episodes.
         previous: (n, n_act) a_{k−1}.
         low, high: (n_act,) action bounds.
-        n_rows: Model rows evaluated so far (critic rows; the AAE sees the same number).
+        n_rows: Candidate rows evaluated so far (the AAE sees every one).
+        n_critic_rows: Rows the critic actually predicted (distinct cells, see ``knots``).
         n_calls: Model calls so far (one critic and one AAE call each).
     """
 
@@ -365,6 +439,7 @@ class StepProblem:
         self.low = objective.low
         self.high = objective.high
         self.n_rows = 0
+        self.n_critic_rows = 0
         self.n_calls = 0
 
     def evaluate(self, candidates: np.ndarray) -> ObjectiveTerms:
@@ -376,13 +451,44 @@ class StepProblem:
         candidates = np.asarray(candidates, dtype=np.float64)
         n, m, _ = candidates.shape
         objective = self.objective
-        q_hat = objective.q_hat(objective.critic_layout.with_actions(self._critic_base, candidates))
+        q_hat, predicted = objective.q_hat_candidates(
+            objective.critic_layout.with_actions(self._critic_base, candidates), candidates
+        )
+        phi = objective.phi_lat(objective.aae_layout.with_actions(self._aae_base, candidates))
+        self.n_rows += n * m
+        self.n_critic_rows += predicted
+        self.n_calls += 1
+        w = self.weights
+        return objective_terms(
+            q_hat.reshape(n, m),
+            phi.reshape(n, m),
+            candidates,
+            self.previous[:, None, :],
+            w[:, 0:1],
+            w[:, 1:2],
+            w[:, 2:3],
+            objective.scales,
+        )
+
+    def evaluate_in_cell(self, candidates: np.ndarray, q_hat: np.ndarray) -> ObjectiveTerms:
+        """Terms at candidates (n, m, n_act) that share one known critic value per episode.
+
+        For candidates inside the critic cell (and bound flags) of a point whose Q̂ is known, the
+        critic cannot differ; only the AAE is called.
+
+        Args:
+            candidates: (n, m, n_act) actions, each episode's inside one cell.
+            q_hat: (n,) the critic value of that cell.
+        """
+        candidates = np.asarray(candidates, dtype=np.float64)
+        n, m, _ = candidates.shape
+        objective = self.objective
         phi = objective.phi_lat(objective.aae_layout.with_actions(self._aae_base, candidates))
         self.n_rows += n * m
         self.n_calls += 1
         w = self.weights
         return objective_terms(
-            q_hat.reshape(n, m),
+            np.repeat(np.asarray(q_hat, dtype=np.float64)[:, None], m, axis=1),
             phi.reshape(n, m),
             candidates,
             self.previous[:, None, :],
@@ -403,6 +509,7 @@ class StepProblem:
             objective.aae_layout.with_actions(self._aae_base.take([episode]), candidate)
         )
         self.n_rows += 1
+        self.n_critic_rows += 1
         self.n_calls += 1
         w = self.weights[episode]
         terms = objective_terms(
@@ -419,3 +526,27 @@ class StepProblem:
             self.previous[episodes],
             self.weights[episodes],
         )
+
+
+def critic_action_knots(critic: Any, spec: PlantSpec) -> list[np.ndarray] | None:
+    """The split thresholds of each action in an XGBoost critic (None if it has no booster).
+
+    Reads ``critic.booster_`` (a fitted ``xgboost.Booster``) from its JSON model; the feature
+    order is the critic's ``features`` (default ``spec.critic_features``).
+    """
+    import json
+
+    booster = getattr(critic, "booster_", None)
+    if booster is None or not hasattr(booster, "save_raw"):
+        return None
+    features = list(model_features(critic, spec.critic_features))
+    try:
+        model = json.loads(booster.save_raw("json"))
+        trees = model["learner"]["gradient_booster"]["model"]["trees"]
+        index = np.concatenate([np.asarray(t["split_indices"], dtype=np.int64) for t in trees])
+        split = np.concatenate([np.asarray(t["split_conditions"], dtype=np.float64) for t in trees])
+        inner = np.concatenate([np.asarray(t["left_children"], dtype=np.int64) for t in trees])
+    except (KeyError, TypeError, ValueError):  # not a tree booster: no knots
+        return None
+    inner = inner >= 0
+    return [np.unique(split[inner & (index == features.index(name))]) for name in spec.action_names]

@@ -4,11 +4,11 @@ Both solvers maximise J_i(a) of a :class:`~hoflon_cli.control.objective.StepProb
 lockstep episode i, starting from a warm start a_{k−1}, and return actions inside the box.
 
 * :class:`BatchedSolver` (the default): scores batches of candidate actions for all episodes
-  with one critic prediction and one AAE pass per batch. Round 0 scans a fixed global set, the
-  warm start, its projections onto the bounds and nested local sets around it (the data often
-  occupy a sliver of the box, e.g. poly u_Tc ≈ 0.50–0.54 of [0, 1], so the local sets must resolve
-  that scale); each further round samples around the best candidate so far with a radius tied to
-  the spacing of the set that candidate came from, shrinking round by round.
+  with one critic prediction and one AAE pass per round. An XGBoost critic is piecewise
+  constant on the grid of its split thresholds, which are quantiles of the training data; the
+  search therefore runs in threshold-rank coordinates (:class:`ActionWarp`), so the sliver the
+  data occupy (poly u_Tc ≈ 0.50–0.54 of [0, 1]) is resolved cell by cell, and finishes with an
+  AAE-only polish inside the winning cell.
 * :class:`PortfolioSolver`: the authors' portfolio (Nelder–Mead, Powell, DIRECT from scipy),
   calling the models one candidate at a time; the speed baseline.
 """
@@ -17,15 +17,11 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from hoflon_cli.control.config import BatchedSolverConfig, ControlConfig, PortfolioConfig
-from hoflon_cli.control.objective import ObjectiveTerms, StepProblem, model_features
-
-if TYPE_CHECKING:
-    from hoflon_cli.plants.base import PlantSpec
+from hoflon_cli.control.objective import ObjectiveTerms, StepProblem
 
 __all__ = [
     "SolveResult",
@@ -35,7 +31,6 @@ __all__ = [
     "unit_pattern",
     "line_pattern",
     "ActionWarp",
-    "critic_action_knots",
 ]
 
 
@@ -80,7 +75,7 @@ class ActionWarp:
     """A monotone piecewise-linear map between search coordinates z ∈ [0, 1]^d and actions.
 
     Knot j of action i sits at z = j/(K_i + 1): with the critic's split thresholds as knots
-    (:func:`critic_action_knots`) every interval between consecutive thresholds — a cell on
+    (``hoflon_cli.control.objective.critic_action_knots``) every interval between consecutive thresholds — a cell on
     which the tree-ensemble critic is constant along that action — gets the same width in z.
     The split thresholds of a ``hist`` booster are quantiles of the training data, so z is close
     to the data's rank: a uniform pattern in z puts candidates where the data are (poly: most of
@@ -107,6 +102,11 @@ class ActionWarp:
             x = np.concatenate([[self.low[j]], inner, [self.high[j]]])
             self._x.append(x)
             self._z.append(np.linspace(0.0, 1.0, len(x)))
+        # cell edges as a float32-comparing tree ensemble sees them (x is in the cell of
+        # t_{c-1} <= float32(x) < t_c); None without knots
+        self._edges = None
+        if knots is not None:
+            self._edges = [np.unique(np.asarray(k, dtype=np.float32)) for k in knots]
 
     @property
     def n_cells(self) -> tuple[int, ...]:
@@ -121,6 +121,56 @@ class ActionWarp:
             out[..., j] = np.interp(z[..., j], knots, x)
         return np.clip(out, self.low, self.high)
 
+    def project_into_cells(self, points: np.ndarray, cells_of: np.ndarray) -> np.ndarray:
+        """The points of the box nearest to ``points`` inside the critic cells of ``cells_of``.
+
+        Inside one cell a tree-ensemble critic is constant, so when the best candidate's cell is
+        known the move penalty is smallest at a_{k−1} projected onto that cell. Without knots
+        the cells are the whole box. Shapes (..., d).
+        """
+        points, cells_of = np.broadcast_arrays(
+            np.asarray(points, dtype=np.float64), np.asarray(cells_of, dtype=np.float64)
+        )
+        if self._edges is None:
+            return np.clip(points, self.low, self.high)
+        out = np.empty_like(points)
+        for j, edges in enumerate(self._edges):
+            values = cells_of[..., j].astype(np.float32)
+            c = np.searchsorted(edges, values, side="right")
+            lower = np.where(c > 0, edges[np.maximum(c - 1, 0)], -np.inf).astype(np.float64)
+            below = np.nextafter(edges[np.minimum(c, len(edges) - 1)], np.float32(-np.inf))
+            upper = np.where(c < len(edges), below, np.inf).astype(np.float64)
+            out[..., j] = np.clip(points[..., j], lower, upper)
+        return np.clip(out, self.low, self.high)
+
+    @property
+    def has_cells(self) -> bool:
+        """Whether the warp knows the critic's cells (it was given knots)."""
+        return self._edges is not None
+
+    def cell_box(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Inner box of each action's critic cell, as (lower, upper) arrays of shape (n, d).
+
+        Every point of the box shares the cell (the count of thresholds at or below its float32
+        value) and the bound flags of ``actions``: an action on a bound stays there, one inside
+        the box stays strictly inside. Requires knots.
+        """
+        if self._edges is None:
+            raise ValueError("cell_box needs the critic's knots")
+        a = np.asarray(actions, dtype=np.float64)
+        lower, upper = np.empty_like(a), np.empty_like(a)
+        for j, edges in enumerate(self._edges):
+            c = np.searchsorted(edges, a[:, j].astype(np.float32), side="right")
+            lo = np.where(c > 0, edges[np.maximum(c - 1, 0)], -np.inf).astype(np.float64)
+            below = np.nextafter(edges[np.minimum(c, len(edges) - 1)], np.float32(-np.inf))
+            hi = np.where(c < len(edges), below, np.inf).astype(np.float64)
+            inside_low = np.nextafter(self.low[j], np.inf)
+            inside_high = np.nextafter(self.high[j], -np.inf)
+            on_bound = (a[:, j] <= self.low[j]) | (a[:, j] >= self.high[j])
+            lower[:, j] = np.where(on_bound, a[:, j], np.maximum(lo, inside_low))
+            upper[:, j] = np.where(on_bound, a[:, j], np.minimum(hi, inside_high))
+        return lower, upper
+
     def to_search(self, actions: np.ndarray) -> np.ndarray:
         """Search points of actions (inverse of :meth:`to_action` inside the box)."""
         a = np.asarray(actions, dtype=np.float64)
@@ -130,47 +180,31 @@ class ActionWarp:
         return out
 
 
-def critic_action_knots(critic: Any, spec: PlantSpec) -> list[np.ndarray] | None:
-    """The split thresholds of each action in an XGBoost critic (None if it has no booster).
-
-    Reads ``critic.booster_`` (a fitted ``xgboost.Booster``) from its JSON model; the feature
-    order is the critic's ``features`` (default ``spec.critic_features``).
-    """
-    import json
-
-    booster = getattr(critic, "booster_", None)
-    if booster is None or not hasattr(booster, "save_raw"):
-        return None
-    features = list(model_features(critic, spec.critic_features))
-    try:
-        trees = json.loads(booster.save_raw("json"))["learner"]["gradient_booster"]["model"]
-        trees = trees["trees"]
-        index = np.concatenate([np.asarray(t["split_indices"], dtype=np.int64) for t in trees])
-        split = np.concatenate([np.asarray(t["split_conditions"], dtype=np.float64) for t in trees])
-        inner = np.concatenate([np.asarray(t["left_children"], dtype=np.int64) for t in trees]) >= 0
-    except (KeyError, TypeError, ValueError):  # not a tree booster: no knots, plain search
-        return None
-    return [np.unique(split[inner & (index == features.index(name))]) for name in spec.action_names]
-
-
 class BatchedSolver:
     """Batched multi-scale candidate search with per-action adaptive refinement.
 
     The search runs in the coordinates z of an :class:`ActionWarp` (the critic's split
-    thresholds spread evenly, or the plain box). Round 0 scores, for every episode at once: the
-    warm start, a fixed global set, the warm start with one action pushed onto each bound,
-    multi-scale line scans through the warm start (each action moved alone by
-    ``line_radius``·2^−t, t = 0 … line_steps−1) and clouds of joint moves. Each refinement round
-    re-centres on the best candidate so far and scores the combined move (the sum of the
-    previous round's best improving single-action moves), line scans with per-action radii, and
-    a small cloud. An action's radius becomes twice its last improving move, or shrinks by
-    ``refine_shrink`` when no move along it improved, so each action finds its own scale. Ties
-    keep the earlier candidate, so the warm start wins when nothing is better.
+    thresholds spread evenly, or the plain box). Every round is ONE ``problem.evaluate`` call
+    for all lockstep episodes (one critic prediction, one AAE pass).
+
+    * Round 0: the warm start, a fixed global set, the warm start with one action pushed onto
+      each bound, multi-scale line scans through the warm start (each action moved alone by
+      ``line_radius``·2^−t, t = 0 … line_steps−1) and clouds of joint moves.
+    * Refinement: ``refine_starts`` searches start from the best round-0 candidates. Each round
+      scores, per start, the combined move (the sum of the last round's best improving
+      single-action moves), line scans with per-action radii, a small cloud, and a_{k−1}
+      projected onto the start's best critic cell (same Q̂, least move). An action's radius
+      becomes twice its last improving move, or shrinks by ``refine_shrink``, so each action
+      finds its own scale.
+    * Polish (with the critic's cells only): pattern search of φ_lat and the move penalty
+      inside the winner's cell, where Q̂ is constant, calling the AAE only.
+
+    Ties keep the earlier candidate, so the warm start wins when nothing is better.
 
     Args:
         config: Candidate counts, radii and refinement settings.
         low, high: (n_act,) action bounds.
-        knots: Optional per-action breakpoints for the warp (see :func:`critic_action_knots`).
+        knots: Optional per-action breakpoints for the warp (``objective.critic_action_knots``).
     """
 
     name = "batched"
@@ -192,6 +226,7 @@ class BatchedSolver:
         self._global = (unit_pattern(config.global_points, dim, seed) + 1) / 2
         self._line = line_pattern(dim, config.line_steps)
         self._refine_line = line_pattern(dim, config.refine_line_steps)
+        self._polish_line = line_pattern(dim, config.polish_steps)
         self._clouds = [
             radius * unit_pattern(config.cloud_points, dim, seed + 1 + i)
             for i, radius in enumerate(config.cloud_radii)
@@ -206,7 +241,8 @@ class BatchedSolver:
         """Candidates scored per episode and step."""
         c = self.config
         first = 1 + c.global_points + 2 * self.dim + len(self._line) + sum(map(len, self._clouds))
-        return first + c.refine_rounds * (1 + len(self._refine_line) + c.refine_cloud_points)
+        per_start = 2 + len(self._refine_line) + c.refine_cloud_points
+        return first + c.refine_rounds * max(1, c.refine_starts) * per_start
 
     @staticmethod
     def _best_moves(
@@ -252,7 +288,11 @@ class BatchedSolver:
         for j in range(dim):
             bounds[:, j, j] = 0.0
             bounds[:, dim + j, j] = 1.0
-        parts = [z_start[:, None, :], np.broadcast_to(self._global, (n, *self._global.shape)), bounds]
+        parts = [
+            z_start[:, None, :],
+            np.broadcast_to(self._global, (n, *self._global.shape)),
+            bounds,
+        ]
         line_at = 1 + len(self._global) + 2 * dim
         parts.append(z_start[:, None, :] + radius[:, None, :] * self._line[None])
         parts += [z_start[:, None, :] + cloud[None] for cloud in self._clouds]
@@ -261,42 +301,99 @@ class BatchedSolver:
         candidates[:, 0] = start  # exactly the warm start, whatever the warp's rounding
         terms = problem.evaluate(candidates)
         total = terms.total
-        index = np.argmax(total, axis=1)
-        best_z, best_action = z[rows, index], candidates[rows, index]
-        best_value = total[rows, index]
-        best_terms = terms.take((rows, index))
+        n_evaluations = np.full(n, candidates.shape[1], dtype=np.int64)
         moves, improves = self._best_moves(
             self._line, total[:, line_at : line_at + len(self._line)], total[:, 0]
         )
-        combined = z_start + radius * moves
-        radius = np.where(improves, 2.0 * np.abs(radius * moves), radius * config.refine_shrink)
-        n_evaluations = np.full(n, candidates.shape[1], dtype=np.int64)
+        # refinement starts: the k best round-0 candidates (the best first; stable on ties)
+        k = max(1, min(config.refine_starts, candidates.shape[1]))
+        order = np.argsort(-total, axis=1, kind="stable")[:, :k]  # (n, k)
+        best_z = np.take_along_axis(z, order[:, :, None], axis=1)  # (n, k, d)
+        best_action = np.take_along_axis(candidates, order[:, :, None], axis=1)
+        best_value = np.take_along_axis(total, order, axis=1)  # (n, k)
+        best_terms = terms.take((rows[:, None], order))
+        step = np.where(improves, 2.0 * np.abs(radius * moves), radius * config.refine_shrink)
+        radius = np.repeat(step[:, None, :], k, axis=1)  # (n, k, d)
+        combined = np.repeat(z_start[:, None, :], k, axis=1)
+        combined[:, 0] = z_start + config.line_radius * moves  # the line scans' joint move
 
+        previous = problem.previous
+        n_line = len(self._refine_line)
         for cloud in self._refine_clouds:
             centre = best_z
             parts = [
-                combined[:, None, :],
-                centre[:, None, :] + radius[:, None, :] * self._refine_line[None],
-                centre[:, None, :] + radius[:, None, :] * cloud[None],
+                combined[:, :, None, :],
+                centre[:, :, None, :] + radius[:, :, None, :] * self._refine_line[None, None],
+                centre[:, :, None, :] + radius[:, :, None, :] * cloud[None, None],
             ]
-            z = np.clip(np.concatenate(parts, axis=1), 0.0, 1.0)
+            z = np.clip(np.concatenate(parts, axis=2), 0.0, 1.0)  # (n, k, m, d)
+            # plus a_{k-1} projected onto each start's best cell: same critic value, least move
+            projected = warp.project_into_cells(previous[:, None, :], best_action)
+            z = np.concatenate([z, warp.to_search(projected)[:, :, None, :]], axis=2)
             candidates = warp.to_action(z)
-            terms = problem.evaluate(candidates)
-            total = terms.total
+            candidates[:, :, -1] = projected
+            m = z.shape[2]
+            terms = problem.evaluate(candidates.reshape(n, k * m, dim))
+            total = terms.total.reshape(n, k, m)
+            line_values = total[:, :, 1 : 1 + n_line].reshape(n * k, n_line)
             moves, improves = self._best_moves(
-                self._refine_line, total[:, 1 : 1 + len(self._refine_line)], best_value
+                self._refine_line, line_values, best_value.reshape(n * k)
             )
+            moves, improves = moves.reshape(n, k, dim), improves.reshape(n, k, dim)
             combined = centre + radius * moves
             radius = np.where(improves, 2.0 * np.abs(radius * moves), radius * config.refine_shrink)
-            index = np.argmax(total, axis=1)
-            value = total[rows, index]
+            index = np.argmax(total, axis=2)  # (n, k)
+            value = np.take_along_axis(total, index[:, :, None], axis=2)[:, :, 0]
             better = value > best_value
-            best_z = np.where(better[:, None], z[rows, index], best_z)
-            best_action = np.where(better[:, None], candidates[rows, index], best_action)
+            at = index[:, :, None, None]
+            best_z = np.where(
+                better[:, :, None], np.take_along_axis(z, at, axis=2)[:, :, 0], best_z
+            )
+            chosen = np.take_along_axis(candidates, at, axis=2)[:, :, 0]
+            best_action = np.where(better[:, :, None], chosen, best_action)
             best_value = np.where(better, value, best_value)
-            best_terms = _select(better, terms.take((rows, index)), best_terms)
-            n_evaluations += candidates.shape[1]
-        return SolveResult(best_action, best_terms, n_evaluations)
+            flat_index = np.arange(k)[None, :] * m + index
+            best_terms = _select(better, terms.take((rows[:, None], flat_index)), best_terms)
+            n_evaluations += k * m
+        winner = np.argmax(best_value, axis=1)  # the earliest start on ties
+        action, value = best_action[rows, winner], best_value[rows, winner]
+        terms_at = best_terms.take((rows, winner))
+        if config.polish_rounds and warp.has_cells:
+            action, terms_at, extra = self._polish(problem, action, value, terms_at)
+            n_evaluations += extra
+        return SolveResult(action, terms_at, n_evaluations)
+
+    def _polish(
+        self, problem: StepProblem, action: np.ndarray, value: np.ndarray, terms: ObjectiveTerms
+    ) -> tuple[np.ndarray, ObjectiveTerms, int]:
+        """Optimise the smooth terms inside the winner's critic cell (the AAE only).
+
+        Inside one cell (same bound flags) the critic is constant, so only φ_lat and the move
+        penalty change: a pattern search over the cell's inner box needs no critic call.
+        """
+        n, dim = action.shape
+        rows = np.arange(n)
+        lower, upper = self.warp.cell_box(action)
+        half = (upper - lower) / 2
+        pattern = self._polish_line
+        spent = 0
+        for _ in range(self.config.polish_rounds):
+            candidates = np.clip(
+                action[:, None, :] + half[:, None, :] * pattern[None],
+                lower[:, None],
+                upper[:, None],
+            )
+            trial = problem.evaluate_in_cell(candidates, terms.q_hat)
+            spent += candidates.shape[1]
+            total = trial.total
+            moves, improves = self._best_moves(pattern, total, value)
+            index = np.argmax(total, axis=1)
+            better = total[rows, index] > value
+            action = np.where(better[:, None], candidates[rows, index], action)
+            value = np.where(better, total[rows, index], value)
+            terms = _select(better, trial.take((rows, index)), terms)
+            half = np.where(improves, 2.0 * np.abs(half * moves), half * 0.5)
+        return action, terms, spent
 
 
 def _select(mask: np.ndarray, a: ObjectiveTerms, b: ObjectiveTerms) -> ObjectiveTerms:
