@@ -9,6 +9,9 @@ least the portfolio's minus 1e-9. It also times the batched solver on all states
 lockstep batch (the amortised cost per episode-step in closed-loop evaluation) and the
 critic's prediction cost per row.
 
+Single-state solves run the critic on ``--threads`` threads (default 1: fastest for one-row
+and few-hundred-row calls, above all on a busy machine); the lockstep batch uses all cores.
+
 Usage::
 
     .venv/bin/python benchmarks/bench_solvers.py --plant poly --models /tmp/models/poly
@@ -94,7 +97,9 @@ def _percentiles(values: list[float]) -> dict[str, float]:
     }
 
 
-def bench(plant: str, config: Any, frame: Any, critic: Any, aae: Any, n_states: int) -> dict:
+def bench(
+    plant: str, config: Any, frame: Any, critic: Any, aae: Any, n_states: int, threads: int = 1
+) -> dict:
     """Latency and objective of both solvers on ``n_states`` recorded states."""
     from hoflon_cli.control.controller import initial_action, objective_scales
     from hoflon_cli.control.objective import Objective, critic_action_knots
@@ -122,6 +127,9 @@ def bench(plant: str, config: Any, frame: Any, critic: Any, aae: Any, n_states: 
             states["held"][rows],
         )
 
+    booster = getattr(critic, "booster_", None)
+    if booster is not None and threads > 0:  # single-state solves: one thread is fastest
+        booster.set_param({"nthread": threads})
     fast_ms, slow_ms, fast_a, slow_a, slow_evals = [], [], [], [], []
     for i in range(n_states):
         rows = [i]
@@ -137,6 +145,8 @@ def bench(plant: str, config: Any, frame: Any, critic: Any, aae: Any, n_states: 
     rescored = problem(every).evaluate(np.stack([fast_a, slow_a], axis=1)).total
     fast_j, slow_j = rescored[:, 0], rescored[:, 1]
 
+    if booster is not None:
+        booster.set_param({"nthread": 0})  # lockstep batches: all cores
     lockstep = problem(every)
     started = time.perf_counter()
     batched.solve(lockstep, states["previous"])
@@ -159,6 +169,8 @@ def bench(plant: str, config: Any, frame: Any, critic: Any, aae: Any, n_states: 
     return {
         "plant": plant,
         "n_states": n_states,
+        "critic_threads_single_state": threads,
+        "load_average": list(__import__("os").getloadavg()),
         "phi_space": config.phi_space,
         "normalize": config.normalize,
         "weights": {"w_q": t.w_q, "w_ae": t.w_ae, "w_du": t.w_du},
@@ -204,6 +216,9 @@ def main() -> None:
         "--config", type=Path, help="TOML with a [control] table (default: package defaults)"
     )
     parser.add_argument("--authors", action="store_true", help="also run the authors' weights")
+    parser.add_argument(
+        "--threads", type=int, default=1, help="critic threads for single-state solves (0: all)"
+    )
     args = parser.parse_args()
     out = []
     for plant in args.plant or ["poly", "paper"]:
@@ -219,7 +234,7 @@ def main() -> None:
         else:  # no [control] table in the package defaults yet: the authors' settings
             settings = [("authors", authors_config(plant))]
         for label, cfg in settings:
-            result = bench(plant, cfg, frame, critic, aae, args.n_states)
+            result = bench(plant, cfg, frame, critic, aae, args.n_states, args.threads)
             result["models"] = source
             result["setting"] = label
             out.append(result)

@@ -20,8 +20,9 @@ from typing import Any
 import click
 import typer
 from rich.console import Console
+from rich.markup import escape
 
-from hoflon_cli.errors import HoflonError
+from hoflon_cli.errors import HoflonError, StoreError
 
 __all__ = [
     "CliState",
@@ -32,8 +33,11 @@ __all__ = [
     "emit",
     "progress",
     "open_store",
+    "tag_new_artifact",
     "plant_spec",
     "interactive",
+    "CLICK_ERRORS",
+    "report_click_error",
 ]
 
 # Off a terminal (pipes, CI, `make`), rich would wrap tables at 80 columns; give them room.
@@ -135,6 +139,15 @@ def open_store(ctx: typer.Context, *, create: bool = True) -> Any:
     return ArtifactStore(get_state(ctx).store_path, create=create)
 
 
+def tag_new_artifact(store: Any, artifact_id: str, tag: str) -> None:
+    """Tag a just-committed artifact; a failure says that the artifact itself was stored."""
+    try:
+        store.tag(artifact_id, tag)
+    except (OSError, StoreError) as err:
+        reason = getattr(err, "strerror", None) or _one_line(err)
+        raise StoreError(f"stored {artifact_id}, but could not tag it '{tag}': {reason}") from None
+
+
 def plant_spec(name: str) -> Any:
     """Resolve ``--plant`` (short or long id) to its PlantSpec, or a one-line PlantError."""
     from hoflon_cli.plants.registry import get_plant_spec
@@ -147,38 +160,83 @@ def _one_line(err: BaseException) -> str:
     return text[0] if text else type(err).__name__
 
 
+def _click_classes(name: str) -> tuple[type[BaseException], ...]:
+    """``click.exceptions.<name>`` and the class of that name in the click typer raises.
+
+    typer >= 0.29 vendors its own copy of click, whose exceptions are not click's; the vendored
+    classes are found through the MRO of the public ``typer.BadParameter``.
+    """
+    own = getattr(click.exceptions, name)
+    vendored = next((c for c in typer.BadParameter.__mro__ if c.__name__ == name), own)
+    return tuple(dict.fromkeys((own, vendored)))
+
+
+CLICK_ERRORS = _click_classes("ClickException")
+"""Click's error classes (usage errors, bad option values), of click and of typer's click."""
+_USAGE_ERRORS = _click_classes("UsageError")
+_CONTROL_FLOW = (
+    click.exceptions.Exit,
+    click.exceptions.Abort,
+    typer.Exit,
+    typer.Abort,
+)
+
+
+def _fail(message: str) -> None:
+    """Print one red ``error:`` line on stderr (the message is shown literally, not as markup)."""
+    err_console.print(f"[bold red]error:[/] {escape(message)}")
+
+
+def report_click_error(err: BaseException) -> int:
+    """Print a click usage/parameter error in one line on stderr; returns its exit code."""
+    code = int(getattr(err, "exit_code", 2))
+    if type(err).__name__ == "NoArgsIsHelpError":  # 'hoflon' alone: the help is the answer
+        if str(getattr(err, "message", "")).strip():  # typer's rich help is printed already
+            err.show()  # type: ignore[attr-defined]
+        return code
+    format_message = getattr(err, "format_message", None)
+    text = format_message() if callable(format_message) else str(err)
+    lines = str(text).strip().splitlines()
+    message = lines[0] if lines else type(err).__name__
+    ctx = getattr(err, "ctx", None)
+    if ctx is not None and isinstance(err, _USAGE_ERRORS):
+        message += f" (see '{ctx.command_path} --help')"
+    _fail(message)
+    return code
+
+
 class HoflonGroup(typer.core.TyperGroup):
     """Click group that turns user-facing errors into one red line and a non-zero exit.
 
     Doing this in the group (not only in ``main()``) means typer's ``CliRunner`` sees exactly
-    what a user sees.
+    what a user sees. Exits are raised as ``typer.Exit``, which typer turns into the exit code.
     """
 
-    def invoke(self, ctx: click.Context) -> Any:
+    def invoke(self, ctx: Any) -> Any:  # typer >= 0.29 passes its own click.Context
         try:
             return super().invoke(ctx)
-        except (click.exceptions.Exit, click.exceptions.Abort, click.ClickException):
+        except _CONTROL_FLOW:
             raise
-        except (typer.Exit, typer.Abort):  # typer's own classes are not click's
-            raise
+        except CLICK_ERRORS as err:
+            raise typer.Exit(report_click_error(err)) from None
         except HoflonError as err:
-            err_console.print(f"[bold red]error:[/] {_one_line(err)}", markup=True)
-            raise click.exceptions.Exit(err.exit_code) from None
+            _fail(_one_line(err))
+            raise typer.Exit(err.exit_code) from None
         except PermissionError as err:
-            err_console.print(f"[bold red]error:[/] permission denied: {err.filename or err}")
-            raise click.exceptions.Exit(2) from None
+            _fail(f"permission denied: {err.filename or err}")
+            raise typer.Exit(2) from None
         except OSError as err:
             where = f": {err.filename}" if getattr(err, "filename", None) else ""
-            err_console.print(f"[bold red]error:[/] {err.strerror or _one_line(err)}{where}")
-            raise click.exceptions.Exit(2) from None
+            _fail(f"{err.strerror or _one_line(err)}{where}")
+            raise typer.Exit(2) from None
         except KeyboardInterrupt:
             err_console.print("[bold red]interrupted[/]")
-            raise click.exceptions.Exit(130) from None
+            raise typer.Exit(130) from None
         except Exception as err:  # noqa: BLE001 - last line of defence: no tracebacks for users
             if os.environ.get("HOFLON_DEBUG"):
                 raise
             err_console.print(
-                f"[bold red]internal error:[/] {type(err).__name__}: {_one_line(err)} "
-                "(set HOFLON_DEBUG=1 for a traceback)"
+                f"[bold red]internal error:[/] {escape(type(err).__name__)}: "
+                f"{escape(_one_line(err))} (set HOFLON_DEBUG=1 for a traceback)"
             )
-            raise click.exceptions.Exit(1) from None
+            raise typer.Exit(1) from None

@@ -14,7 +14,14 @@ from typing import Any
 
 import typer
 
-from hoflon_cli.cli.common import console, emit, err_console, open_store, plant_spec
+from hoflon_cli.cli.common import (
+    console,
+    emit,
+    err_console,
+    open_store,
+    plant_spec,
+    tag_new_artifact,
+)
 from hoflon_cli.cli.common import progress as progress_bar
 from hoflon_cli.errors import ArtifactError, HoflonError, StoreError
 
@@ -46,6 +53,13 @@ def _dataset_of(artifact: Any) -> str | None:
 def _newest_on(store: Any, kind: str, plant_id: str, dataset_id: str) -> Any:
     candidates = [a for a in store.list(kind=kind, plant=plant_id) if _dataset_of(a) == dataset_id]
     if not candidates:
+        # listings skip artifacts whose manifest cannot be read; name such a one rather than
+        # telling the user to train a model that is there but unreadable
+        broken = [
+            r for r in store.verify(kind=kind, plant=plant_id) if not r.ok and ":" not in r.id
+        ]
+        if broken:
+            raise ArtifactError(broken[-1].problem or f"{broken[-1].id} cannot be read")
         return None
     return store.resolve(f"v{max(a.version for a in candidates)}", kind=kind, plant=plant_id)
 
@@ -121,6 +135,8 @@ def resolve_models(
     else:
         try:
             dataset = store.resolve(dataset_id, kind="dataset", plant=spec.id)
+        except ArtifactError:  # it is there but corrupt or tampered with: say so
+            raise
         except StoreError:
             raise StoreError(
                 f"the dataset {dataset_id} the models were trained on is no longer in the store"
@@ -214,6 +230,8 @@ def control(
     if solver is not None:
         control_config = dataclasses.replace(control_config, solver=solver)
     store = open_store(ctx)
+    if tag is not None:
+        store.tags("rollout", spec.id)  # a corrupt tags file fails now, not after the commit
     models = resolve_models(store, spec, policy, artifact=artifact, critic=critic, aae=aae, iql=iql)
     agent = _build_policy(spec, policy, models, control_config)
     with progress_bar(f"{spec.short}: {policy} episodes", total=episodes) as advance:
@@ -268,7 +286,7 @@ def control(
         )
     art = writer.artifact
     if tag is not None:
-        store.tag(art.id, tag)
+        tag_new_artifact(store, art.id, tag)
     result = {
         "artifact": art.id,
         "path": str(art.path),

@@ -12,9 +12,16 @@ from pathlib import Path
 
 import click
 import typer
+from rich.markup import escape
 
 from hoflon_cli import __version__
-from hoflon_cli.cli.common import CliState, HoflonGroup, err_console
+from hoflon_cli.cli.common import (
+    CLICK_ERRORS,
+    CliState,
+    HoflonGroup,
+    err_console,
+    report_click_error,
+)
 
 __all__ = ["app", "main"]
 
@@ -83,16 +90,16 @@ def main() -> None:
     except (click.exceptions.Abort, typer.Abort):
         err_console.print("[bold red]aborted[/]")
         sys.exit(130)
-    except click.ClickException as err:
-        err.show()
-        sys.exit(err.exit_code)
+    except CLICK_ERRORS as err:  # a usage error outside a subcommand (e.g. a bad global option)
+        sys.exit(report_click_error(err))
     except KeyboardInterrupt:
         err_console.print("[bold red]interrupted[/]")
         sys.exit(130)
     except Exception as err:  # noqa: BLE001 - errors outside a command (e.g. during parsing)
         if os.environ.get("HOFLON_DEBUG"):
             raise
-        err_console.print(f"[bold red]error:[/] {type(err).__name__}: {err}")
+        first = (str(err).strip().splitlines() or [""])[0]
+        err_console.print(f"[bold red]error:[/] {type(err).__name__}: {escape(first)}")
         sys.exit(1)
     sys.exit(code if isinstance(code, int) else 0)
 

@@ -149,6 +149,12 @@ class ControlConfig:
             raise ConfigError(f"unknown solver '{self.solver}' (known: {', '.join(_SOLVERS)})")
         if self.phi_space not in ("raw", "scaled"):
             raise ConfigError(f"phi_space must be 'raw' or 'scaled', got {self.phi_space!r}")
+        for name in ("w_q", "w_ae", "w_du", "settled_w_q", "settled_w_ae", "settled_w_du"):
+            value = getattr(self, name)
+            if value is not None and not value >= 0.0:  # also refuses NaN
+                raise ConfigError(
+                    f"invalid value for '{name}': {value} (must be >= 0) in [control]"
+                )
         if self.corridor_steps < 1:
             raise ConfigError(f"corridor_steps must be at least 1, got {self.corridor_steps}")
         if not 0.0 < self.phi_percentile <= 100.0:

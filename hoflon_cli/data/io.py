@@ -9,6 +9,7 @@ violation becomes one line naming the column or run, never a traceback further d
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -59,19 +60,35 @@ class LoadedDataset:
 def write_dataset(frame: pd.DataFrame, metadata: dict[str, Any], path: Path) -> None:
     """Write ``frame`` to ``path`` as Parquet with ``metadata`` embedded (deterministic bytes).
 
+    The file is written next to ``path`` under a temporary name and renamed into place, so a
+    write that fails half-way (a full disk) or is killed never leaves a truncated file at
+    ``path`` nor destroys the file that was there.
+
     Args:
         frame: The dataset, in final column order.
         metadata: JSON-able description stored under the ``hoflon`` key.
         path: Destination file.
+
+    Raises:
+        OSError: the file system refused the write (naming ``path``).
     """
     import pyarrow as pa
     import pyarrow.parquet as pq
 
+    path = Path(path)
     table = pa.Table.from_pandas(frame, preserve_index=False)
     merged = dict(table.schema.metadata or {})
     merged[METADATA_KEY] = json.dumps(metadata, sort_keys=True).encode()
     table = table.replace_schema_metadata(merged)
-    pq.write_table(table, path, compression="zstd")
+    temp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        pq.write_table(table, temp, compression="zstd")
+        os.replace(temp, path)
+    except OSError as err:
+        text = err.strerror or str(err).strip() or type(err).__name__
+        raise OSError(err.errno, f"cannot write {path} ({text.splitlines()[0]})") from None
+    finally:
+        temp.unlink(missing_ok=True)
 
 
 def read_dataset(path: Path | str, spec: PlantSpec | None = None) -> tuple[pd.DataFrame, dict]:

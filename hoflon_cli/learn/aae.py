@@ -46,6 +46,7 @@ from hoflon_cli.learn.features import (
     feature_matrix,
     library_versions,
     read_model_json,
+    saving,
     split_runs,
     write_model_json,
 )
@@ -503,7 +504,8 @@ class AdversarialAutoencoder:
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
         weights = directory / "model.pt"
-        torch.save(self.networks_.state_dict(), weights)
+        with saving(weights, RuntimeError):  # torch reports a refused write as RuntimeError
+            torch.save(self.networks_.state_dict(), weights)
         scaler = directory / "scaler.json"
         scaler.write_text(json.dumps(self.scaler_.to_dict(), indent=2) + "\n", encoding="utf-8")
         meta = {

@@ -30,6 +30,7 @@ from hoflon_cli.learn.features import (
     library_versions,
     r2_score,
     read_model_json,
+    saving,
     split_runs,
     write_model_json,
 )
@@ -285,7 +286,10 @@ class QCritic:
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
         model_path = directory / "model.ubj"
-        self.booster_.save_model(str(model_path))
+        import xgboost
+
+        with saving(model_path, xgboost.core.XGBoostError):
+            self.booster_.save_model(str(model_path))
         meta = {
             "kind": self.kind,
             "plant": self.plant_id,

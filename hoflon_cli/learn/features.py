@@ -6,11 +6,13 @@ The feature *names* always come from the plant spec (``critic_features``, ``aae_
 
 from __future__ import annotations
 
+import errno
 import json
 import math
 import platform
 import warnings
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -31,6 +33,7 @@ __all__ = [
     "as_matrix",
     "library_versions",
     "write_model_json",
+    "saving",
     "read_model_json",
     "check_model_identity",
     "r2_score",
@@ -274,6 +277,26 @@ def library_versions(*, torch: bool = False) -> dict[str, str]:
 
         versions["torch"] = torch_module.__version__
     return versions
+
+
+@contextmanager
+def saving(path: Path, *errors: type[BaseException]) -> Iterator[None]:
+    """Turn a failure to write model file ``path`` into a one-line OSError naming the file.
+
+    Args:
+        path: The file being written.
+        errors: The library's own error types for a refused write (XGBoost raises
+            ``XGBoostError``, torch ``RuntimeError`` when the disk is full).
+    """
+    try:
+        yield
+    except OSError as err:
+        reason = err.strerror or str(err).strip().splitlines()[0]
+        raise OSError(err.errno, f"cannot write {path} ({reason})") from None
+    except errors:
+        raise OSError(
+            errno.EIO, f"cannot write {path} (the write failed part-way; is the disk full?)"
+        ) from None
 
 
 def write_model_json(directory: Path, payload: dict[str, Any]) -> Path:

@@ -44,6 +44,7 @@ from hoflon_cli.learn.features import (
     library_versions,
     r2_score,
     read_model_json,
+    saving,
     split_runs,
     write_model_json,
 )
@@ -378,9 +379,12 @@ class IQLPolicyModel:
         directory.mkdir(parents=True, exist_ok=True)
         boosters = [self.q_booster_, self.v_booster_, *self.policy_boosters_]
         paths = []
+        import xgboost
+
         for booster, filename in zip(boosters, self._files().values(), strict=True):
             path = directory / filename
-            booster.save_model(str(path))
+            with saving(path, xgboost.core.XGBoostError):
+                booster.save_model(str(path))
             paths.append(path)
         meta = {
             "kind": self.kind,

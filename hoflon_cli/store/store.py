@@ -84,6 +84,11 @@ _JSON_TEMP_PATTERN = re.compile(r"^\..+\.(\d+)\.[0-9a-f]{8}\.tmp$")
 _PLANT_ALIASES = {"poly": "polymerization-cstr", "paper": "paper-machine"}
 
 
+def _quote(text: str) -> str:
+    """``'text'`` for messages; control characters escaped so a message stays one line."""
+    return f"'{text}'" if str(text).isprintable() else repr(str(text))
+
+
 def canonical_plant(name: str) -> str:
     """The long plant id for ``name`` ("poly" -> "polymerization-cstr"; long ids pass through).
 
@@ -106,7 +111,7 @@ def canonical_plant(name: str) -> str:
     text = _PLANT_ALIASES.get(text, text)
     if not PLANT_ID_PATTERN.match(text):
         raise StoreError(
-            f"invalid plant id '{name}' (use a kebab-case id like polymerization-cstr)"
+            f"invalid plant id {_quote(name)} (use a kebab-case id like polymerization-cstr)"
         )
     return text
 
@@ -114,7 +119,7 @@ def canonical_plant(name: str) -> str:
 def check_kind(kind: str) -> str:
     """Return ``kind`` if it is one of the artifact kinds, else raise a one-line StoreError."""
     if kind not in KINDS:
-        raise StoreError(f"unknown artifact kind '{kind}' (known: {', '.join(KINDS)})")
+        raise StoreError(f"unknown artifact kind {_quote(kind)} (known: {', '.join(KINDS)})")
     return kind
 
 
@@ -122,7 +127,7 @@ def check_tag_name(name: str) -> str:
     """Validate a user tag: ``[A-Za-z0-9][A-Za-z0-9._-]{0,63}``, not ``latest``, not ``vN``."""
     if not TAG_PATTERN.match(name):
         raise StoreError(
-            f"invalid tag name '{name}' (letters, digits, '.', '_', '-'; up to 64; "
+            f"invalid tag name {_quote(name)} (letters, digits, '.', '_', '-'; up to 64; "
             "starting with a letter or digit)"
         )
     if name.lower() == "latest" or _VERSION_SELECTOR.match(name):
@@ -639,9 +644,13 @@ class ArtifactStore:
                 else:
                     raise StoreError(f"could not claim a version slot for {where}")
                 _fsync_dir(folder)
-                _write_json_atomic(
-                    folder / _HIGHWATER_FILE, max(version, self._highwater(plant, kind))
-                )
+                # The rename committed the artifact. The high-water mark only keeps a number from
+                # being reused after an rm, and rm records it itself, so a full disk here must
+                # not turn a committed write into a reported failure.
+                with contextlib.suppress(OSError):
+                    _write_json_atomic(
+                        folder / _HIGHWATER_FILE, max(version, self._highwater(plant, kind))
+                    )
         except PermissionError:
             raise StoreError(
                 f"store {self.display_root} is not writable (permission denied)"
@@ -758,6 +767,10 @@ class ArtifactStore:
             StoreError: unknown or ambiguous reference, or one that contradicts ``kind``/``plant``.
         """
         ref = str(ref).strip()
+        if not ref.isprintable():  # a newline or control character: quote it, keep one line
+            raise StoreError(
+                f"malformed artifact reference {_quote(ref)} (use e.g. polymerization-cstr/critic/v3)"
+            )
         kind = check_kind(kind) if kind else None
         plant = canonical_plant(plant) if plant else None
         parsed = parse_artifact_id(ref)
