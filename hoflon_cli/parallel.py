@@ -12,9 +12,21 @@ from typing import Any
 
 from hoflon_cli.errors import ConfigError, HoflonError
 
-__all__ = ["BACKENDS", "run_chunks"]
+__all__ = ["BACKENDS", "check_backend", "run_chunks"]
 
 BACKENDS = ("local", "dask")
+
+
+def check_backend(backend: str, scheduler: str | None = None) -> None:
+    """Refuse an unknown backend, or a scheduler address without the dask backend.
+
+    Raises:
+        ConfigError: naming the problem in one line.
+    """
+    if backend not in BACKENDS:
+        raise ConfigError(f"unknown backend {backend!r} (known: {', '.join(BACKENDS)})")
+    if scheduler is not None and backend != "dask":
+        raise ConfigError("--scheduler goes with --backend dask")
 
 
 def run_chunks(
@@ -40,10 +52,7 @@ def run_chunks(
         ConfigError: an unknown backend, or a scheduler without the dask backend.
         HoflonError: dask not installed, or the scheduler cannot be reached.
     """
-    if backend not in BACKENDS:
-        raise ConfigError(f"unknown backend {backend!r} (known: {', '.join(BACKENDS)})")
-    if scheduler is not None and backend != "dask":
-        raise ConfigError("--scheduler goes with --backend dask")
+    check_backend(backend, scheduler)
     if backend == "dask":
         yield from _run_dask(func, tasks, jobs, scheduler)
         return

@@ -32,3 +32,58 @@ def test_dask_local_cluster_matches_jobs_1() -> None:
     on_dask = generate_dataset("paper", 4, seed=3, jobs=2, n_steps=20, backend="dask")
     pd.testing.assert_frame_equal(reference.frame, on_dask.frame)
     assert reference.metadata == on_dask.metadata
+
+
+def test_dask_local_cluster_matches_jobs_1_for_hoflon_control() -> None:
+    """Closed-loop HOFLON episodes (real small models) on a local Dask cluster == jobs 1."""
+    from hoflon_cli.config import load_config
+    from hoflon_cli.control.closed_loop import evaluate
+    from hoflon_cli.control.config import ControlConfig
+    from hoflon_cli.control.controller import HoflonController
+    from hoflon_cli.learn.aae import AAEConfig, train_aae
+    from hoflon_cli.learn.critic import CriticConfig, train_critic
+    from hoflon_cli.plants.registry import get_plant_spec
+
+    spec = get_plant_spec("paper")
+    frame = generate_dataset("paper", 4, seed=0).frame
+    critic, _ = train_critic(
+        frame, spec, load_config(CriticConfig, "paper", "critic", profile="small")
+    )
+    aae, _ = train_aae(frame, spec, load_config(AAEConfig, "paper", "aae", profile="small"))
+    config = load_config(ControlConfig, "paper", "control", profile="small")
+    controller = HoflonController(spec, critic, aae, config)
+    reference = evaluate(spec, controller, 4, seed=2, n_steps=6, chunk_size=2, jobs=1)
+    on_dask = evaluate(spec, controller, 4, seed=2, n_steps=6, chunk_size=2, jobs=2, backend="dask")
+    timing = ["solve_ms"]
+    pd.testing.assert_frame_equal(
+        reference.frame.drop(columns=timing), on_dask.frame.drop(columns=timing)
+    )
+    pd.testing.assert_frame_equal(
+        reference.episodes.drop(columns=["mean_solve_ms"]),
+        on_dask.episodes.drop(columns=["mean_solve_ms"]),
+    )
+    assert len(reference.frame) == 4 * 6
+
+
+def test_control_refuses_a_bad_backend_before_any_work(tmp_path) -> None:
+    from typer.testing import CliRunner
+
+    from hoflon_cli.cli.main import app
+
+    result = CliRunner().invoke(
+        app,
+        [
+            "--store",
+            str(tmp_path / "s"),
+            "control",
+            "--plant",
+            "paper",
+            "--policy",
+            "pi",
+            "--backend",
+            "spark",
+        ],
+    )
+    assert result.exit_code != 0
+    assert "unknown backend 'spark'" in result.output
+    assert not (tmp_path / "s").exists() or not any((tmp_path / "s").rglob("manifest.json"))

@@ -188,6 +188,14 @@ def control(
     jobs: int = typer.Option(
         1, "--jobs", "-j", help="Parallel workers (results do not depend on it)."
     ),
+    backend: str = typer.Option(
+        "local", "--backend", help="Where chunks run: local (joblib) or dask (same results)."
+    ),
+    scheduler: str = typer.Option(
+        None,
+        "--scheduler",
+        help="Dask scheduler address (with --backend dask; default: a local cluster).",
+    ),
     solver: str = typer.Option(
         None, "--solver", help="HOFLON solver: batched (fast, default) or portfolio (the authors')."
     ),
@@ -222,6 +230,9 @@ def control(
             raise HoflonError(f"{name} must be at least 1, got {value}")
     if steps is not None and steps < 1:
         raise HoflonError(f"--steps must be at least 1, got {steps}")
+    from hoflon_cli.parallel import check_backend
+
+    check_backend(backend, scheduler)
     if tag is not None:
         from hoflon_cli.store import check_tag_name
 
@@ -235,7 +246,17 @@ def control(
     models = resolve_models(store, spec, policy, artifact=artifact, critic=critic, aae=aae, iql=iql)
     agent = _build_policy(spec, policy, models, control_config)
     with progress_bar(f"{spec.short}: {policy} episodes", total=episodes) as advance:
-        rollout = evaluate(spec, agent, episodes, seed, jobs=jobs, n_steps=steps, progress=advance)
+        rollout = evaluate(
+            spec,
+            agent,
+            episodes,
+            seed,
+            jobs=jobs,
+            n_steps=steps,
+            progress=advance,
+            backend=backend,
+            scheduler=scheduler,
+        )
     summary = rollout.summary()
     historical = models.dataset.metrics
     metrics: dict[str, Any] = {

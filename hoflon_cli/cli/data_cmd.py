@@ -189,6 +189,9 @@ def generate_data(
         raise HoflonError(f"--runs must be at least 1, got {runs}")
     if jobs < 1:
         raise HoflonError(f"--jobs must be at least 1, got {jobs}")
+    from hoflon_cli.parallel import check_backend
+
+    check_backend(backend, scheduler)
     store = open_store(ctx)
     if tag is not None:
         from hoflon_cli.store import check_tag_name

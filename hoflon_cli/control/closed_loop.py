@@ -9,7 +9,7 @@ drawn from the same root seed never share an episode's noise or initial state.
 
 Episodes run in lockstep chunks of ``chunk_size`` (fixed, independent of ``jobs``) through the
 shared rollout engine :func:`hoflon_cli.data.rollout.run_episodes`; with ``jobs > 1`` the chunks
-run in joblib workers. An episode's numbers depend neither on its chunk's composition (the
+run in joblib workers, and with ``backend="dask"`` on a Dask cluster. An episode's numbers depend neither on its chunk's composition (the
 plants, the critic and the stand-in models are elementwise over rows) nor on ``jobs``.
 
 Faults. The engine raises :class:`~hoflon_cli.errors.PlantError` for a whole batch when the
@@ -189,6 +189,8 @@ def evaluate(
     purpose: str = "evaluation",
     plant_params: dict[str, Any] | None = None,
     chunk_size: int = DEFAULT_CHUNK_SIZE,
+    backend: str = "local",
+    scheduler: str | None = None,
 ) -> Rollout:
     """Run ``n_episodes`` fresh closed-loop episodes of ``policy`` and score them.
 
@@ -205,6 +207,9 @@ def evaluate(
         purpose: "evaluation" (final scores) or "validation" (choosing weights).
         plant_params: Overrides of the plant's parameters.
         chunk_size: Episodes per lockstep batch.
+        backend: "local" (in this process or joblib workers) or "dask" (a Dask cluster); see
+            :func:`hoflon_cli.parallel.run_chunks`. Results do not depend on it.
+        scheduler: Dask scheduler address; None starts a local cluster of ``jobs`` workers.
 
     Returns:
         The :class:`Rollout`.
@@ -233,21 +238,15 @@ def evaluate(
     ]
     tasks = [(plant, [seeds[i] for i in ids], ids) for ids in chunks]
 
-    results: list[_ChunkResult] = []
-    if jobs == 1 or len(tasks) == 1:
-        for plant_, chunk_seeds, ids in tasks:
-            results.append(_run_chunk(plant_, policy, chunk_seeds, ids, None))
-            if progress is not None:
-                progress(len(ids))
-    else:
-        from joblib import Parallel, delayed
+    from hoflon_cli.parallel import run_chunks
 
-        parallel = Parallel(n_jobs=min(jobs, len(tasks)), return_as="generator")
-        calls = (delayed(_run_chunk)(p, policy, s, ids, None) for p, s, ids in tasks)
-        for (_, _, ids), result in zip(tasks, parallel(calls), strict=True):
-            results.append(result)
-            if progress is not None:
-                progress(len(ids))
+    results: list[_ChunkResult] = []
+    calls = [(p, policy, s, ids, None) for p, s, ids in tasks]
+    chunk_results = run_chunks(_run_chunk, calls, jobs=jobs, backend=backend, scheduler=scheduler)
+    for (_, _, ids), result in zip(tasks, chunk_results, strict=True):
+        results.append(result)
+        if progress is not None:
+            progress(len(ids))
 
     frames = [r.frame for r in results if r.frame is not None]
     status: dict[int, tuple[str, str]] = {}
