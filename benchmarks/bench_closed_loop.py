@@ -1,0 +1,111 @@
+"""Benchmark: wall time of 100 HOFLON evaluation episodes per plant (closed loop), as JSON.
+
+Runs :func:`hoflon_cli.control.closed_loop.evaluate` with the shipped ``[control]`` settings (or
+``--config``) on the evaluation seed streams, exactly as ``hoflon control --policy hoflon``
+does, and reports the wall time, the reward, the solve time per step and the load average.
+``--compare-portfolio N`` also runs the authors' portfolio on the first N of the same episodes
+and the fast solver on those N alone, so the mean rewards on identical seeds can be compared
+(the portfolio takes seconds per step: keep N small).
+
+Usage::
+
+    .venv/bin/python benchmarks/bench_closed_loop.py --plant paper --models DIR --jobs 2
+    .venv/bin/python benchmarks/bench_closed_loop.py --plant poly --small --episodes 4
+
+``--models DIR`` expects ``DIR/data.parquet``, ``DIR/critic`` and ``DIR/aae``; without it the
+models are trained here (``--small``: the small profile) as in ``bench_solvers.py``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench_solvers import _models  # noqa: E402  (shared model loading / training)
+
+__all__ = ["main", "run"]
+
+
+def _summary(rollout: Any, wall: float) -> dict[str, Any]:
+    episodes = rollout.episodes
+    reward = episodes["cumulative_reward"].to_numpy()
+    solve = rollout.frame["solve_ms"].to_numpy() if "solve_ms" in rollout.frame else np.zeros(1)
+    return {
+        "wall_seconds": wall,
+        "n_episodes": int(len(episodes)),
+        "n_not_ok": int((episodes["status"] != "ok").sum()),
+        "reward_mean": float(reward.mean()),
+        "reward_std": float(reward.std()),
+        "reward_per_episode": [float(r) for r in reward],
+        "solve_ms_p50": float(np.percentile(solve, 50)),
+        "solve_ms_p95": float(np.percentile(solve, 95)),
+    }
+
+
+def run(plant: str, config: Any, critic: Any, aae: Any, episodes: int, jobs: int) -> dict:
+    """Time ``episodes`` HOFLON evaluation episodes (seed 0) with ``config``."""
+    from hoflon_cli.control.closed_loop import evaluate
+    from hoflon_cli.control.controller import HoflonController
+    from hoflon_cli.plants.registry import get_plant_spec
+
+    spec = get_plant_spec(plant)
+    controller = HoflonController(spec, critic, aae, config)
+    started = time.perf_counter()
+    rollout = evaluate(spec, controller, episodes, 0, jobs=jobs)
+    return _summary(rollout, time.perf_counter() - started)
+
+
+def main() -> None:
+    from hoflon_cli.config import load_config
+    from hoflon_cli.control.config import ControlConfig
+
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--plant", choices=["poly", "paper"], action="append")
+    parser.add_argument("--models", type=Path, help="directory with data.parquet, critic/, aae/")
+    parser.add_argument("--small", action="store_true", help="train with the small profile")
+    parser.add_argument("--n-runs", type=int, default=100, help="dataset size when training")
+    parser.add_argument("--episodes", type=int, default=100)
+    parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--config", type=Path, help="TOML with a [control] table")
+    parser.add_argument(
+        "--compare-portfolio", type=int, default=0, metavar="N", help="episodes for the portfolio"
+    )
+    args = parser.parse_args()
+    out = []
+    for plant in args.plant or ["poly", "paper"]:
+        models = args.models if len(args.plant or []) == 1 else None
+        _, critic, aae, source = _models(plant, models, args.small, args.n_runs)
+        config = load_config(ControlConfig, plant, "control", path=args.config)
+        result: dict[str, Any] = {
+            "plant": plant,
+            "models": source,
+            "jobs": args.jobs,
+            "cpu_count": os.cpu_count(),
+            "load_average_before": list(os.getloadavg()),
+            "fast": run(plant, config, critic, aae, args.episodes, args.jobs),
+        }
+        if args.compare_portfolio:
+            n = args.compare_portfolio
+            portfolio = replace(config, solver="portfolio")
+            result["same_seeds"] = {
+                "episodes": n,
+                "fast": run(plant, config, critic, aae, n, args.jobs),
+                "portfolio": run(plant, portfolio, critic, aae, n, args.jobs),
+            }
+        result["load_average_after"] = list(os.getloadavg())
+        out.append(result)
+    print(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()
