@@ -194,6 +194,9 @@ def bench(
         "fraction_fast_ge_portfolio": float(np.mean(fast_j >= slow_j - 1e-9)),
         "mean_objective_gap": float(np.mean(fast_j - slow_j)),
         "worst_objective_gap": float(np.min(fast_j - slow_j)),
+        "fraction_fast_ge_portfolio_rel1e-6": float(
+            np.mean(fast_j >= slow_j - 1e-6 * np.maximum(np.abs(slow_j), 1.0))
+        ),
         "fraction_fast_ge_portfolio_rel1e-4": float(
             np.mean(fast_j >= slow_j - 1e-4 * np.maximum(np.abs(slow_j), 1.0))
         ),
