@@ -62,7 +62,13 @@ def package_defaults(plant_short: str) -> dict[str, Any]:
     """The parsed package defaults ``hoflon_cli/configs/<plant_short>.toml``."""
     resource = resources.files("hoflon_cli").joinpath("configs", f"{plant_short}.toml")
     if not resource.is_file():
-        raise ConfigError(f"no default configuration for plant '{plant_short}'")
+        # a plant description registered in this process carries its own defaults
+        from hoflon_cli.plants.registry import described_defaults
+
+        tables = described_defaults(plant_short)
+        if tables is None:
+            raise ConfigError(f"no default configuration for plant '{plant_short}'")
+        return tables
     try:
         return tomllib.loads(resource.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as err:  # a packaging bug, still reported in one line

@@ -30,6 +30,16 @@ _TABLE: dict[str, tuple[str, str, str]] = {
     "train-iql": ("hoflon_cli.cli.train_cmd", "train_iql", "Train the IQL baseline policy."),
     "control": ("hoflon_cli.cli.control_cmd", "control", "Closed-loop evaluation of a strategy."),
     "report": ("hoflon_cli.cli.report_cmd", "report", "Comparison table and figures."),
+    "import-data": (
+        "hoflon_cli.cli.realplant_cmd",
+        "import_data",
+        "Import a plant's historian log as a dataset.",
+    ),
+    "shadow": (
+        "hoflon_cli.cli.realplant_cmd",
+        "shadow",
+        "Replay logged episodes: what HOFLON would have done.",
+    ),
 }
 
 _PLACEHOLDER_SETTINGS = {"allow_extra_args": True, "ignore_unknown_options": True}

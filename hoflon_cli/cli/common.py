@@ -149,10 +149,34 @@ def tag_new_artifact(store: Any, artifact_id: str, tag: str) -> None:
 
 
 def plant_spec(name: str) -> Any:
-    """Resolve ``--plant`` (short or long id) to its PlantSpec, or a one-line PlantError."""
-    from hoflon_cli.plants.registry import get_plant_spec
+    """Resolve ``--plant`` to its PlantSpec, or a one-line PlantError.
 
-    return get_plant_spec(name)
+    Accepts a built-in plant (short or long id), a path to a plant description ``.toml``, or
+    the name of a plant imported into the current store with ``hoflon import-data``.
+    """
+    from hoflon_cli.plants.description import resolve_plant
+
+    return resolve_plant(name, _current_store_path())
+
+
+def _current_store_path() -> Path | None:
+    """The store of the running command (``--store``/``$HOFLON_STORE``), or None outside one."""
+    getter: Any = click.get_current_context
+    try:  # typer >= 0.29 runs commands in its vendored click, which keeps its own context stack
+        from typer._click import globals as vendored
+
+        getter = vendored.get_current_context
+    except ImportError:  # pragma: no cover - an older typer uses click itself
+        pass
+    ctx: Any = getter(silent=True)
+    if ctx is None:
+        ctx = click.get_current_context(silent=True)
+    if ctx is None:
+        return None
+    root = ctx.find_root()
+    if isinstance(root.obj, CliState):
+        return root.obj.store_path
+    return Path(os.environ.get("HOFLON_STORE", "artifacts"))
 
 
 def _one_line(err: BaseException) -> str:
