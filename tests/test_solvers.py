@@ -217,3 +217,30 @@ def test_warped_search_resolves_the_sliver():
     result = solver.solve(_problem(states, start), start)
     assert abs(result.actions[0, 0] - 0.6) < 0.01
     assert abs(result.actions[0, 1] - 0.522) < 5e-4
+
+
+def test_cell_walk_climbs_one_or_two_critic_cells_per_round():
+    """A staircase critic along u_I peaking in cell 12: each walk round climbs two cells."""
+    knots = [np.linspace(0.05, 0.95, 19), np.linspace(0.501, 0.539, 20)]
+
+    class Staircase:
+        features = POLY.critic_features
+
+        def predict(self, X):
+            u_i = np.asarray(X)[:, list(self.features).index("u_I")].astype(np.float32)
+            cell = np.searchsorted(knots[0].astype(np.float32), u_i, "right")
+            return np.where(cell <= 12, cell, 0).astype(np.float64)
+
+    start = np.array([[0.32, 0.52]])  # cell 6; the bounds and ±0.5 in z are worth 0
+    only_bounds = dict(
+        global_points=0, line_steps=1, cloud_points=0, refine_rounds=0, polish_rounds=0
+    )
+    for rounds, cell in ((0, 6), (1, 8), (2, 10), (3, 12), (5, 12)):
+        config = BatchedSolverConfig(**only_bounds, walk_rounds=rounds, walk_steps=2)
+        solver = BatchedSolver(config, POLY.action_low, POLY.action_high, knots)
+        problem = _problem(np.zeros((1, 2)), start, Staircase(), w=(1.0, 0.0, 0.0))
+        result = solver.solve(problem, start)
+        assert result.terms.q_hat[0] == cell, rounds
+        assert problem.n_calls == 1 + rounds
+        assert np.all(result.actions >= 0) and np.all(result.actions <= 1)
+    assert solver.rows_per_step == 1 + 4 + 4 + 5 * (1 + 8)

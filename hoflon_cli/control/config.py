@@ -72,6 +72,12 @@ class BatchedSolverConfig:
     """Factor applied to an action's line radius after a round without improvement along it."""
     refine_cloud_points: int = 4
     """Joint moves per refinement round (within the current line radii)."""
+    walk_rounds: int = 0
+    """Rounds of a cell walk after refinement: each action moved alone by ±1, ±2, ±4 … of the
+    critic's cells along it (a batched coordinate search on the critic's own grid; needs the
+    critic's knots; 0 turns it off)."""
+    walk_steps: int = 3
+    """Moves per direction and action in a walk round: 2^t cells for t = 0 … walk_steps−1."""
     polish_rounds: int = 8
     """Final rounds inside the winner's critic cell (AAE only; needs the critic's knots)."""
     polish_steps: int = 2
@@ -173,6 +179,8 @@ class ControlConfig:
             b.refine_line_steps,
             b.cloud_points,
             b.refine_rounds,
+            b.walk_rounds,
+            b.walk_steps,
         )
         if min(counts) < 0:
             raise ConfigError("batched solver counts must not be negative")

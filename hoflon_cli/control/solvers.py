@@ -227,6 +227,8 @@ class BatchedSolver:
         self._line = line_pattern(dim, config.line_steps)
         self._refine_line = line_pattern(dim, config.refine_line_steps)
         self._polish_line = line_pattern(dim, config.polish_steps)
+        # ±2^t cells along each action: line_pattern's ±2^-t scaled by 2^(steps-1)
+        self._walk = line_pattern(dim, config.walk_steps) * 2.0 ** max(config.walk_steps - 1, 0)
         self._clouds = [
             radius * unit_pattern(config.cloud_points, dim, seed + 1 + i)
             for i, radius in enumerate(config.cloud_radii)
@@ -242,7 +244,8 @@ class BatchedSolver:
         c = self.config
         first = 1 + c.global_points + 2 * self.dim + len(self._line) + sum(map(len, self._clouds))
         per_start = 2 + len(self._refine_line) + c.refine_cloud_points
-        return first + c.refine_rounds * max(1, c.refine_starts) * per_start
+        walk = c.walk_rounds * (1 + len(self._walk)) if self.warp.has_cells else 0
+        return first + c.refine_rounds * max(1, c.refine_starts) * per_start + walk
 
     @staticmethod
     def _best_moves(
@@ -358,10 +361,45 @@ class BatchedSolver:
         winner = np.argmax(best_value, axis=1)  # the earliest start on ties
         action, value = best_action[rows, winner], best_value[rows, winner]
         terms_at = best_terms.take((rows, winner))
+        if config.walk_rounds and warp.has_cells:
+            action, value, terms_at, extra = self._cell_walk(problem, action, value, terms_at)
+            n_evaluations += extra
         if config.polish_rounds and warp.has_cells:
             action, terms_at, extra = self._polish(problem, action, value, terms_at)
             n_evaluations += extra
         return SolveResult(action, terms_at, n_evaluations)
+
+    def _cell_walk(
+        self, problem: StepProblem, action: np.ndarray, value: np.ndarray, terms: ObjectiveTerms
+    ) -> tuple[np.ndarray, np.ndarray, ObjectiveTerms, int]:
+        """Move each action alone by ±2^t of the critic's cells along it, keeping improvements.
+
+        In warped coordinates every critic cell along action j is 1/n_cells_j wide, so a move
+        of m/n_cells_j lands m cells away: the batched analogue of a coordinate line search
+        that visits the neighbouring cells, where the portfolio's Powell steps find small gains.
+        Each round also tries the sum of the last round's best improving per-action moves.
+        """
+        n, dim = action.shape
+        rows = np.arange(n)
+        width = 1.0 / np.asarray(self.warp.n_cells, dtype=np.float64)  # (d,) z-width of a cell
+        pattern = self._walk * width[None, :]  # (m, d) moves in z
+        target = self.warp.to_search(action)  # the last round's joint move (none at first)
+        spent = 0
+        for _ in range(self.config.walk_rounds):
+            z = self.warp.to_search(action)
+            points = np.concatenate([target[:, None, :], z[:, None, :] + pattern[None]], axis=1)
+            candidates = self.warp.to_action(np.clip(points, 0.0, 1.0))
+            trial = problem.evaluate(candidates)
+            spent += candidates.shape[1]
+            total = trial.total
+            cells, _ = self._best_moves(self._walk, total[:, 1:], value)
+            target = z + cells * width[None, :]
+            index = np.argmax(total, axis=1)
+            better = total[rows, index] > value
+            action = np.where(better[:, None], candidates[rows, index], action)
+            value = np.where(better, total[rows, index], value)
+            terms = _select(better, trial.take((rows, index)), terms)
+        return action, value, terms, spent
 
     def _polish(
         self, problem: StepProblem, action: np.ndarray, value: np.ndarray, terms: ObjectiveTerms
