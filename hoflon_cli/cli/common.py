@@ -35,6 +35,7 @@ __all__ = [
     "open_store",
     "tag_new_artifact",
     "plant_spec",
+    "key_value_table",
     "interactive",
     "CLICK_ERRORS",
     "report_click_error",
@@ -146,6 +147,18 @@ def tag_new_artifact(store: Any, artifact_id: str, tag: str) -> None:
     except (OSError, StoreError) as err:
         reason = getattr(err, "strerror", None) or _one_line(err)
         raise StoreError(f"stored {artifact_id}, but could not tag it '{tag}': {reason}") from None
+
+
+def key_value_table(title: str, rows: list[tuple[str, str]]) -> None:
+    """Print a two-column (what, value) summary table to stdout."""
+    from rich.table import Table
+
+    table = Table(title=title, show_header=False, title_justify="left")
+    table.add_column("what", style="bold")
+    table.add_column("value", justify="right")
+    for what, value in rows:
+        table.add_row(what, value)
+    console.print(table)
 
 
 def plant_spec(name: str) -> Any:

@@ -8,9 +8,9 @@ from typing import Any
 import typer
 
 from hoflon_cli.cli.common import (
-    console,
     emit,
     err_console,
+    key_value_table,
     open_store,
     plant_spec,
     tag_new_artifact,
@@ -56,17 +56,6 @@ def _check_output(path: Path, option: str, suffixes: tuple[str, ...] | None = No
             f"{option} {path}: unsupported file type '{path.suffix or '(none)'}' "
             f"(use {' or '.join(suffixes)})"
         )
-
-
-def _summary_render(title: str, rows: list[tuple[str, str]]) -> None:
-    from rich.table import Table
-
-    table = Table(title=title, show_header=False, title_justify="left")
-    table.add_column("what", style="bold")
-    table.add_column("value", justify="right")
-    for what, value in rows:
-        table.add_row(what, value)
-    console.print(table)
 
 
 def simulate(
@@ -149,7 +138,7 @@ def simulate(
         for key in ("out", "plot"):
             if key in result:
                 rows.append((key, result[key]))
-        _summary_render(f"{spec.id} — {policy}, seed {seed}, {len(frame)} steps", rows)
+        key_value_table(f"{spec.id} — {policy}, seed {seed}, {len(frame)} steps", rows)
 
     emit(ctx, result, render)
 
@@ -241,7 +230,7 @@ def generate_data(
             rows.append((f"RMSE e({tracked}) (scaled)", f"{m.mean:.4f} ± {m.std:.4f}"))
         if tag:
             rows.append(("tag", tag))
-        _summary_render(f"{spec.id}: historical dataset (seed {seed})", rows)
+        key_value_table(f"{spec.id}: historical dataset (seed {seed})", rows)
         err_console.print(f"stored in {artifact.path}")
 
     emit(ctx, result, render)

@@ -19,6 +19,7 @@ from hoflon_cli.cli.common import (
     emit,
     err_console,
     get_state,
+    key_value_table,
     open_store,
     plant_spec,
     tag_new_artifact,
@@ -27,17 +28,6 @@ from hoflon_cli.cli.common import progress as progress_bar
 from hoflon_cli.errors import ArtifactError
 
 __all__ = ["import_data", "shadow"]
-
-
-def _table(title: str, rows: list[tuple[str, str]]) -> None:
-    from rich.table import Table
-
-    table = Table(title=title, show_header=False, title_justify="left")
-    table.add_column("what", style="bold")
-    table.add_column("value", justify="right")
-    for what, value in rows:
-        table.add_row(what, value)
-    console.print(table)
 
 
 def import_data(
@@ -114,7 +104,7 @@ def import_data(
         ]
         if tag:
             rows.append(("tag", tag))
-        _table(f"{spec.id}: imported {input_path.name}", rows)
+        key_value_table(f"{spec.id}: imported {input_path.name}", rows)
         err_console.print(f"stored in {artifact.path}; next: hoflon train-critic --plant {spec.id}")
 
     emit(ctx, result, render)
@@ -299,7 +289,7 @@ def shadow(
             ),
             ("logged rows beyond the threshold", str(phi["n_logged_far_off"])),
         ]
-        _table("critic and manifold", rows)
+        key_value_table("critic and manifold", rows)
         console.print(f"shadow {art.id} ({', '.join(models.ids().values())})")
         err_console.print(f"stored in {art.path} (steps.parquet, {', '.join(figures)})")
 
