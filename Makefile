@@ -49,6 +49,7 @@ define pipeline
 	$(HOFLON) --store $(2) control --plant $(1) --policy pi --episodes $(4) --seed 0 --jobs $(6)
 	$(HOFLON) --store $(2) control --plant $(1) --policy iql --episodes $(4) --seed 0 --jobs $(6)
 	$(HOFLON) --store $(2) control --plant $(1) --policy hoflon --episodes $(4) --seed 0 --jobs $(6) $(5)
+	$(HOFLON) --store $(2) control --plant $(1) --policy oracle --episodes $(4) --seed 0 --jobs $(6) $(5)
 	$(HOFLON) --store $(2) report --plant $(1)
 endef
 

@@ -27,7 +27,7 @@ from hoflon_cli.errors import ArtifactError, HoflonError, StoreError
 
 __all__ = ["control", "resolve_models", "ModelChoice"]
 
-STRATEGIES = ("hoflon", "iql", "pi")
+STRATEGIES = ("hoflon", "iql", "pi", "oracle")
 
 
 @dataclass(frozen=True)
@@ -98,7 +98,7 @@ def resolve_models(
     if artifact != "latest":
         dataset_id = store.resolve(artifact, kind="dataset", plant=spec.id).id
     explicit = {"critic": critic, "aae": aae, "iql": iql}
-    needed = {"hoflon": ("critic", "aae"), "iql": ("iql",), "pi": ()}[strategy]
+    needed = {"hoflon": ("critic", "aae"), "iql": ("iql",), "pi": (), "oracle": ()}[strategy]
     chosen: dict[str, Any] = {}
     for kind in needed:
         ref = explicit[kind]
@@ -145,6 +145,10 @@ def resolve_models(
 
 
 def _build_policy(spec: Any, strategy: str, models: ModelChoice, config: Any) -> Any:
+    if strategy == "oracle":
+        from hoflon_cli.control.oracle import OracleController
+
+        return OracleController(spec, config)
     if strategy == "pi":
         from hoflon_cli.policies.pi import PIPolicy
 
@@ -169,6 +173,14 @@ def _build_policy(spec: Any, strategy: str, models: ModelChoice, config: Any) ->
     return HoflonController(spec, critic, aae, config)
 
 
+def _oracle_solver(strategy: str, spec: Any) -> str | None:
+    if strategy != "oracle":
+        return None
+    from hoflon_cli.control.oracle import solver_name
+
+    return solver_name(spec)
+
+
 def control(
     ctx: typer.Context,
     plant: str = typer.Option(..., "--plant", "-p", help="Plant: poly or paper (or the long ids)."),
@@ -179,7 +191,9 @@ def control(
         help="latest: the newest models (critic + AAE of one dataset); or a dataset ref (vN, tag, id): the newest models trained on it.",
     ),
     policy: str = typer.Option(
-        "hoflon", "--policy", help="Strategy: hoflon, iql or pi (historical PI)."
+        "hoflon",
+        "--policy",
+        help="Strategy: hoflon, iql, pi (historical PI) or oracle (true model and state: the ceiling).",
     ),
     episodes: int = typer.Option(100, "--episodes", "-n", help="Number of evaluation episodes."),
     seed: int = typer.Option(
@@ -224,7 +238,7 @@ def control(
 
     spec = plant_spec(plant)
     if policy not in STRATEGIES:
-        raise HoflonError(f"unknown --policy {policy!r} (choose hoflon, iql or pi)")
+        raise HoflonError(f"unknown --policy {policy!r} (choose hoflon, iql, pi or oracle)")
     for name, value in (("--episodes", episodes), ("--jobs", jobs)):
         if value < 1:
             raise HoflonError(f"{name} must be at least 1, got {value}")
@@ -237,8 +251,17 @@ def control(
         from hoflon_cli.store import check_tag_name
 
         check_tag_name(tag)
-    control_config = load_config(ControlConfig, spec.short, "control", path=config, profile=profile)
-    if solver is not None:
+    if policy == "oracle":  # its own [oracle] table; it has no learned models and no --solver
+        from hoflon_cli.control.oracle import OracleConfig
+
+        control_config = load_config(
+            OracleConfig, spec.short, "oracle", path=config, profile=profile
+        )
+    else:
+        control_config = load_config(
+            ControlConfig, spec.short, "control", path=config, profile=profile
+        )
+    if solver is not None and policy != "oracle":
         control_config = dataclasses.replace(control_config, solver=solver)
     store = open_store(ctx)
     if tag is not None:
@@ -282,8 +305,8 @@ def control(
         "n_steps": steps or spec.n_steps,
         "seed": seed,
         "jobs": jobs,
-        "solver": control_config.solver if policy == "hoflon" else None,
-        "control": config_to_dict(control_config) if policy == "hoflon" else None,
+        "solver": control_config.solver if policy == "hoflon" else _oracle_solver(policy, spec),
+        "control": config_to_dict(control_config) if policy in ("hoflon", "oracle") else None,
     }
     parents = [art.id for art in (models.critic, models.aae, models.iql, models.dataset) if art]
     with store.create(

@@ -7,6 +7,12 @@ parameters, then the first measurement.
 
 Every step is elementwise over episodes, so an episode's numbers do not depend on the batch it
 ran in (tests pin this).
+
+True-state hook. A policy with a truthy ``wants_true_state`` attribute (only the true-model
+oracle, :class:`hoflon_cli.control.oracle.OracleController`) gets
+``policy.observe_state(x, plant)`` — the batch's true states x_k (a copy) and the simulating
+plant — just before every ``act``. Nothing else changes, and other policies are never called
+differently.
 """
 
 from __future__ import annotations
@@ -165,9 +171,12 @@ def run_episodes(
     out_state = np.empty((n, k_max, states.shape[1]))
     out_rew = np.empty((n, k_max))
     out_metric = np.empty((n, k_max))
+    wants_state = bool(getattr(policy, "wants_true_state", False))
     for k in range(k_max):
         out_obs[:, k] = obs
         out_state[:, k] = batch.x
+        if wants_state:
+            policy.observe_state(batch.x.copy(), plant)  # type: ignore[attr-defined]
         actions = np.asarray(policy.act(obs), dtype=float)
         out_err[:, k] = policy.features.last_errors
         out_int[:, k] = policy.features.integrators

@@ -42,6 +42,7 @@ from hoflon_cli.report.tables import (
     PAPER_REWARD_NOTE,
     STRATEGY_LABELS,
     STRATEGY_ORDER,
+    add_oracle_fractions,
     best_run_row,
     comparison_cells,
     finite_episodes,
@@ -550,6 +551,7 @@ def build_summary(
                 best_reward=best_reward,
             )
         )
+    oracle_mean = add_oracle_fractions(rows, best)
     libraries: dict[str, set[str]] = {}
     for artifact in inputs.artifacts:
         for name, version in (artifact.extra.get("libraries") or {}).items():
@@ -577,6 +579,7 @@ def build_summary(
         },
         "table": rows,
         "best_historical": best,
+        "oracle_reward_mean": oracle_mean,
         "paper": {
             "rows": paper_rows(spec),
             "note": PAPER_REWARD_NOTE if spec.id == "paper-machine" else None,
@@ -764,6 +767,18 @@ def report_document(summary: dict[str, Any]) -> tuple[str, list[Block]]:
             "dataset.",
         )
     )
+    if summary.get("oracle_reward_mean") is not None:
+        blocks.append(
+            (
+                "p",
+                "The oracle is model predictive control with the simulator's true model and "
+                "true state, maximizing the noise-free reward of its predicted trajectory; it is "
+                "the ceiling of this comparison and not available on a real plant. 'fraction of "
+                "oracle' divides a strategy's mean cumulative reward (for the best historical "
+                "run: its reward) by the oracle's mean "
+                f"({summary['oracle_reward_mean']:.1f}).",
+            )
+        )
     if summary["paper"]["rows"]:
         blocks.append(("h", 2, "The paper's table (SPEC 7)"))
         headers, cells = paper_cells(spec, summary["paper"]["rows"])
@@ -971,5 +986,9 @@ def build_report(store: ArtifactStore, spec: PlantSpec, rollout_refs: Sequence[s
                 },
             }
         )
+        if summary["oracle_reward_mean"] is not None:
+            writer.metrics["fraction_of_oracle"] = {
+                row["key"]: row.get("fraction_of_oracle") for row in summary["table"]
+            }
         writer.extra.update({"figures": [f["file"] for f in summary["figures"]]})
     return Report(artifact=writer.artifact, summary=summary)

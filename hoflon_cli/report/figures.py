@@ -47,10 +47,11 @@ STRATEGY_COLORS: dict[str, str] = {
     "iql": "tab:orange",
     "hoflon": "tab:blue",
     "pi": "tab:green",
+    "oracle": "tab:red",
 }
 """One colour per strategy, shared by every figure of a report."""
 
-_EXTRA_COLORS = ("tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan", "tab:red")
+_EXTRA_COLORS = ("tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan")
 
 
 def strategy_color(strategy: str, index: int = 0) -> str:

@@ -26,6 +26,10 @@ if TYPE_CHECKING:
 __all__ = [
     "STRATEGY_ORDER",
     "STRATEGY_LABELS",
+    "ORACLE",
+    "FRACTION_OF_ORACLE",
+    "oracle_fraction",
+    "add_oracle_fractions",
     "PAPER_TABLE",
     "PAPER_REWARD_NOTE",
     "table_columns",
@@ -45,16 +49,24 @@ __all__ = [
     "html_table",
 ]
 
-STRATEGY_ORDER = ("historical", "iql", "hoflon", "pi")
-"""Display order of the strategies (the paper's: Historical, IQL, HOFLON), then the PI loop."""
+STRATEGY_ORDER = ("historical", "iql", "hoflon", "pi", "oracle")
+"""Display order of the strategies (the paper's: Historical, IQL, HOFLON), the PI loop, then the
+true-model oracle (the ceiling)."""
+
+ORACLE = "oracle"
+"""Strategy name of the true-model oracle (``hoflon control --policy oracle``)."""
 
 STRATEGY_LABELS = {
     "historical": "Historical",
     "iql": "IQL",
     "hoflon": "HOFLON",
     "pi": "PI closed-loop",
+    ORACLE: "Oracle (true model; not available on a real plant)",
 }
 """Display name of each strategy."""
+
+FRACTION_OF_ORACLE = "fraction_of_oracle"
+"""Row key of a strategy's mean cumulative reward divided by the oracle's (when there is one)."""
 
 PAPER_TABLE: dict[str, dict[str, dict[str, tuple[float, float] | None]]] = {
     "polymerization-cstr": {
@@ -134,6 +146,36 @@ def reward_ratio(mean_reward: float, best_reward: float) -> float | None:
     if best_reward == 0 or not np.isfinite(best_reward):
         return None
     return float(mean_reward / best_reward)
+
+
+def oracle_fraction(mean_reward: float | None, oracle_reward: float | None) -> float | None:
+    """mean reward / the oracle's mean reward; None without a (finite, non-zero) oracle."""
+    if mean_reward is None or oracle_reward is None:
+        return None
+    if oracle_reward == 0 or not np.isfinite(oracle_reward) or not np.isfinite(mean_reward):
+        return None
+    return float(mean_reward / oracle_reward)
+
+
+def add_oracle_fractions(rows: Sequence[dict[str, Any]], best: dict[str, Any]) -> float | None:
+    """Give every row and the best historical run its fraction of the oracle's mean reward.
+
+    The oracle is the first row whose strategy is :data:`ORACLE`. Without one nothing is added
+    (the report then has no "fraction of oracle" column) and None is returned.
+
+    Returns:
+        The oracle's mean cumulative reward, or None.
+    """
+    oracle = next((row for row in rows if row["strategy"] == ORACLE), None)
+    if oracle is None:
+        return None
+    stats = oracle["metrics"].get(REWARD)
+    oracle_mean = None if not stats else float(stats["mean"])
+    for row in rows:
+        mean = (row["metrics"].get(REWARD) or {}).get("mean")
+        row[FRACTION_OF_ORACLE] = oracle_fraction(mean, oracle_mean)
+    best[FRACTION_OF_ORACLE] = oracle_fraction(best["metrics"][REWARD], oracle_mean)
+    return oracle_mean
 
 
 def strategy_row(
@@ -240,9 +282,16 @@ def _headers(spec: PlantSpec, columns: Sequence[str]) -> list[str]:
 def comparison_cells(
     spec: PlantSpec, rows: Sequence[dict[str, Any]], best: dict[str, Any]
 ) -> tuple[list[str], list[list[str]]]:
-    """Header and cells of the comparison table (strategies, then the best historical run)."""
+    """Header and cells of the comparison table (strategies, then the best historical run).
+
+    A "fraction of oracle" column (mean reward / the oracle's mean reward) follows when the rows
+    carry :data:`FRACTION_OF_ORACLE` (see :func:`add_oracle_fractions`).
+    """
     columns = table_columns(spec)
+    with_oracle = any(FRACTION_OF_ORACLE in row for row in rows)
     headers = ["strategy", "episodes", *_headers(spec, columns), "reward / best historical"]
+    if with_oracle:
+        headers.append("fraction of oracle")
     cells = []
     for row in rows:
         cells.append(
@@ -251,6 +300,7 @@ def comparison_cells(
                 str(row["n_episodes"]),
                 *[format_mean_std(c, row["metrics"].get(c)) for c in columns],
                 format_ratio(row["reward_ratio_to_best_historical"]),
+                *([format_ratio(row.get(FRACTION_OF_ORACLE))] if with_oracle else []),
             ]
         )
     best_reward = best["metrics"][REWARD]
@@ -260,6 +310,7 @@ def comparison_cells(
             "1",
             *[format_metric(c, best["metrics"][c]) for c in columns],
             format_ratio(reward_ratio(best_reward, best_reward)),
+            *([format_ratio(best.get(FRACTION_OF_ORACLE))] if with_oracle else []),
         ]
     )
     return headers, cells
