@@ -77,6 +77,7 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--config", type=Path, help="TOML with a [control] table")
+    parser.add_argument("--profile", help="named settings overlay of the package (e.g. fast)")
     parser.add_argument(
         "--compare-portfolio", type=int, default=0, metavar="N", help="episodes for the portfolio"
     )
@@ -85,11 +86,14 @@ def main() -> None:
     for plant in args.plant or ["poly", "paper"]:
         models = args.models if len(args.plant or []) == 1 else None
         _, critic, aae, source = _models(plant, models, args.small, args.n_runs)
-        config = load_config(ControlConfig, plant, "control", path=args.config)
+        config = load_config(
+            ControlConfig, plant, "control", path=args.config, profile=args.profile
+        )
         result: dict[str, Any] = {
             "plant": plant,
             "models": source,
             "jobs": args.jobs,
+            "profile": args.profile,
             "cpu_count": os.cpu_count(),
             "load_average_before": list(os.getloadavg()),
             "fast": run(plant, config, critic, aae, args.episodes, args.jobs),

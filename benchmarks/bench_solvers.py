@@ -98,7 +98,14 @@ def _percentiles(values: list[float]) -> dict[str, float]:
 
 
 def bench(
-    plant: str, config: Any, frame: Any, critic: Any, aae: Any, n_states: int, threads: int = 1
+    plant: str,
+    config: Any,
+    frame: Any,
+    critic: Any,
+    aae: Any,
+    n_states: int,
+    threads: int = 1,
+    save: Path | None = None,
 ) -> dict:
     """Latency and objective of both solvers on ``n_states`` recorded states."""
     from hoflon_cli.control.controller import initial_action, objective_scales
@@ -144,6 +151,16 @@ def bench(
     every = np.arange(n_states)
     rescored = problem(every).evaluate(np.stack([fast_a, slow_a], axis=1)).total
     fast_j, slow_j = rescored[:, 0], rescored[:, 1]
+    if save is not None:  # per-state results, for studying where the solvers differ
+        np.savez(
+            save,
+            portfolio_actions=np.asarray(slow_a),
+            fast_actions=np.asarray(fast_a),
+            portfolio_objective=slow_j,
+            fast_objective=fast_j,
+            portfolio_ms=np.asarray(slow_ms),
+            fast_ms=np.asarray(fast_ms),
+        )
 
     if booster is not None:
         booster.set_param({"nthread": 0})  # lockstep batches: all cores
@@ -222,6 +239,9 @@ def main() -> None:
     parser.add_argument(
         "--threads", type=int, default=1, help="critic threads for single-state solves (0: all)"
     )
+    parser.add_argument(
+        "--save", type=Path, help="write the per-state actions, objectives and times (.npz)"
+    )
     args = parser.parse_args()
     out = []
     for plant in args.plant or ["poly", "paper"]:
@@ -237,7 +257,10 @@ def main() -> None:
         else:  # no [control] table in the package defaults yet: the authors' settings
             settings = [("authors", authors_config(plant))]
         for label, cfg in settings:
-            result = bench(plant, cfg, frame, critic, aae, args.n_states, args.threads)
+            save = None
+            if args.save is not None:
+                save = args.save.with_name(f"{args.save.stem}_{plant}_{label}.npz")
+            result = bench(plant, cfg, frame, critic, aae, args.n_states, args.threads, save)
             result["models"] = source
             result["setting"] = label
             out.append(result)
