@@ -18,7 +18,13 @@ from hoflon_cli.cli.common import progress as progress_bar
 
 __all__ = ["train_critic", "train_aae", "train_iql"]
 
-PLANT = typer.Option(..., "--plant", "-p", help="Plant: poly or paper (or the long ids).")
+PLANT = typer.Option(
+    ...,
+    "--plant",
+    "-p",
+    help="Plant: poly or paper (or the long ids), a plant description .toml, or a plant "
+    "imported with import-data.",
+)
 DATASET = typer.Option(
     "latest",
     "--dataset",
