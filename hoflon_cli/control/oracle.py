@@ -353,32 +353,12 @@ _Z_SHIFT = np.array([0.0, 0.0, 0.0, 0.0, 350.0])
 
 
 def _casadi_rhs(x: Any, u: Any, p: Any) -> Any:
-    """The CSTR's ``rhs`` (physical units, s) in CasADi symbols; same equations as poly.rhs."""
+    """The CSTR's ``rhs`` (physical units, s) in CasADi symbols: the simulator's own equations."""
     import casadi as ca
 
-    m, i, r, poly, temp = x[0], x[1], x[2], x[3], x[4]
-    f_i, t_c = u[0], u[1]
-    inv_rt = 1.0 / (p.gas_constant * temp)
-    k_d = p.a_d * ca.exp(-p.e_d * inv_rt)
-    k_p = p.a_p * ca.exp(-p.e_p * inv_rt)
-    k_t = p.a_t * ca.exp(-p.e_t * inv_rt)
-    flow = (f_i + p.monomer_feed + p.solvent_feed) / (p.density * 3600.0)
-    dil = flow / p.volume
-    prop = k_p * r * m
-    decomp = k_d * i
-    rho_cp_v = p.density * p.heat_capacity * p.volume
-    return ca.vertcat(
-        p.monomer_feed / (3600.0 * p.volume) - dil * m - prop,
-        f_i / (3600.0 * p.volume) - dil * i - decomp,
-        2.0 * decomp / p.mw_initiator - 2.0 * k_t * r * r,
-        prop - dil * poly,
-        (
-            p.heat_of_reaction * (prop / p.mw_monomer) * p.volume
-            - p.ua * (temp - t_c)
-            + p.density * p.heat_capacity * flow * (p.feed_temperature - temp)
-        )
-        / rho_cp_v,
-    )
+    from hoflon_cli.plants.poly import derivatives
+
+    return ca.vertcat(*derivatives(x, u, p, exp=ca.exp))
 
 
 def _blocks(n: int, free_steps: int, block_steps: int) -> np.ndarray:

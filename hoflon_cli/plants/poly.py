@@ -59,8 +59,9 @@ Version History:
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -74,6 +75,7 @@ __all__ = [
     "STATE_SCALE",
     "INTEGRATORS",
     "rhs",
+    "derivatives",
     "jacobian",
     "scaled_rhs",
     "initial_state",
@@ -228,14 +230,51 @@ class PolyParams:
 # Pure physics (physical units, time in seconds). Components along the first axis, so x may be
 # (5,) or (5, n) for n episodes.
 # ---------------------------------------------------------------------------------------------
-def _rates(temperature: np.ndarray, p: PolyParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _rates(
+    temperature: Any, p: PolyParams, exp: Callable[[Any], Any] = np.exp
+) -> tuple[Any, Any, Any]:
     """Arrhenius constants ``k = A exp(-E / (R_g T))`` for decomposition, propagation, termination."""
     inv_rt = 1.0 / (p.gas_constant * temperature)
     return (
-        p.a_d * np.exp(-p.e_d * inv_rt),
-        p.a_p * np.exp(-p.e_p * inv_rt),
-        p.a_t * np.exp(-p.e_t * inv_rt),
+        p.a_d * exp(-p.e_d * inv_rt),
+        p.a_p * exp(-p.e_p * inv_rt),
+        p.a_t * exp(-p.e_t * inv_rt),
     )
+
+
+def derivatives(x: Any, u: Any, params: PolyParams, exp: Callable[[Any], Any] = np.exp) -> list:
+    """dM/dt, dI/dt, dR/dt, dP/dt, dT/dt of the physical state (module docstring equations).
+
+    Written once for any array-like algebra: numpy arrays here, CasADi symbols in the oracle
+    (pass ``casadi.exp``), so the simulator and the oracle's model are the same equations.
+
+    Args:
+        x: physical state [M, I, R, P, T] (indexable along its first axis).
+        u: physical inputs [f_I kg/h, T_c K].
+        params: plant parameters.
+        exp: the exponential of that algebra.
+    """
+    p = params
+    m, i, r, poly, temp = x[0], x[1], x[2], x[3], x[4]
+    f_i, t_c = u[0], u[1]
+    k_d, k_p, k_t = _rates(temp, p, exp)
+    flow = (f_i + p.monomer_feed + p.solvent_feed) / (p.density * 3600.0)
+    dil = flow / p.volume
+    prop = k_p * r * m  # r_p * MW_M [kg/m3/s]
+    decomp = k_d * i  # r_d * MW_I [kg/m3/s]
+    rho_cp_v = p.density * p.heat_capacity * p.volume
+    return [
+        p.monomer_feed / (3600.0 * p.volume) - dil * m - prop,
+        f_i / (3600.0 * p.volume) - dil * i - decomp,
+        2.0 * decomp / p.mw_initiator - 2.0 * k_t * r * r,
+        prop - dil * poly,
+        (
+            p.heat_of_reaction * (prop / p.mw_monomer) * p.volume
+            - p.ua * (temp - t_c)
+            + p.density * p.heat_capacity * flow * (p.feed_temperature - temp)
+        )
+        / rho_cp_v,
+    ]
 
 
 def rhs(t: float, x: np.ndarray, u: np.ndarray, params: PolyParams) -> np.ndarray:
@@ -247,29 +286,7 @@ def rhs(t: float, x: np.ndarray, u: np.ndarray, params: PolyParams) -> np.ndarra
         u: physical inputs [f_I kg/h, T_c K], shape (2,) or (2, n).
         params: plant parameters.
     """
-    p = params
-    m, i, r, poly, temp = x[0], x[1], x[2], x[3], x[4]
-    f_i, t_c = u[0], u[1]
-    k_d, k_p, k_t = _rates(temp, p)
-    flow = (f_i + p.monomer_feed + p.solvent_feed) / (p.density * 3600.0)
-    dil = flow / p.volume
-    prop = k_p * r * m  # r_p * MW_M [kg/m3/s]
-    decomp = k_d * i  # r_d * MW_I [kg/m3/s]
-    rho_cp_v = p.density * p.heat_capacity * p.volume
-    return np.stack(
-        [
-            p.monomer_feed / (3600.0 * p.volume) - dil * m - prop,
-            f_i / (3600.0 * p.volume) - dil * i - decomp,
-            2.0 * decomp / p.mw_initiator - 2.0 * k_t * r * r,
-            prop - dil * poly,
-            (
-                p.heat_of_reaction * (prop / p.mw_monomer) * p.volume
-                - p.ua * (temp - t_c)
-                + p.density * p.heat_capacity * flow * (p.feed_temperature - temp)
-            )
-            / rho_cp_v,
-        ]
-    )
+    return np.stack(derivatives(x, u, params))
 
 
 def jacobian(t: float, x: np.ndarray, u: np.ndarray, params: PolyParams) -> np.ndarray:
