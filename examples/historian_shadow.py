@@ -36,6 +36,7 @@ import pandas as pd
 from hoflon_cli.data.generate import generate_dataset
 from hoflon_cli.plants.description import load_description
 from hoflon_cli.plants.registry import get_plant_spec
+from hoflon_cli.policies.pi import AfterBehaviourDraws
 
 HERE = Path(__file__).resolve().parent
 DESCRIPTION = HERE / "historian_plant.toml"
@@ -76,29 +77,6 @@ def hoflon(store: Path, *args: str) -> dict:
     return json.loads(done.stdout)
 
 
-class SameNoise:
-    """A policy that first burns the behaviour PI's gain draws, so the plant's measurement noise
-    is exactly that of the logged run with the same generator (SPEC 2.3 draw order)."""
-
-    def __init__(self, policy) -> None:
-        self.policy, self.name = policy, policy.name
-
-    @property
-    def features(self):
-        return self.policy.features
-
-    def reset(self, rngs) -> None:
-        for rng in rngs:
-            rng.uniform(0.3, 1.0, 4)
-        self.policy.reset(rngs)
-
-    def act(self, observations):
-        return self.policy.act(observations)
-
-    def params(self):
-        return self.policy.params()
-
-
 def closed_loop_check(store: Path, runs: list[int], n_runs: int, seed: int, profile: str) -> dict:
     """Run HOFLON (the shadow's models) on the logged runs' noise; compare cumulative rewards."""
     from hoflon_cli.config import load_config
@@ -117,7 +95,9 @@ def closed_loop_check(store: Path, runs: list[int], n_runs: int, seed: int, prof
     aae = AdversarialAutoencoder.load(artifacts.latest("aae", spec.id).path, plant=spec.id)
     control = load_config(ControlConfig, spec.short, "control", profile=profile)
     features = load_description(DESCRIPTION).loop_features()
-    agent = SameNoise(HoflonController(spec, critic, aae, control, features=features))
+    agent = AfterBehaviourDraws(
+        HoflonController(spec, critic, aae, control, features=features), "poly"
+    )
     seeds = np.random.SeedSequence(seed).spawn(n_runs)
     rngs = [np.random.default_rng(seeds[r]) for r in runs]
     rollout = run_episodes(make_plant("poly"), agent, rngs).to_pandas(runs)

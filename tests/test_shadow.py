@@ -24,6 +24,7 @@ from hoflon_cli.learn.aae import AAEConfig, train_aae
 from hoflon_cli.learn.critic import CriticConfig, train_critic
 from hoflon_cli.plants.registry import get_plant_spec
 from hoflon_cli.policies import PIPolicy
+from hoflon_cli.policies.pi import AfterBehaviourDraws
 from hoflon_cli.shadow import ShadowConfig, parse_runs, phi_threshold, shadow_replay
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
@@ -54,29 +55,6 @@ def trained():
     return spec, frame, critic, aae, control
 
 
-class SameNoise:
-    """Burns the behaviour PI's four gain draws first, so the plant's measurement noise is the
-    logged run's own (SPEC 2.3 draw order): HOFLON then faces exactly the logged episode."""
-
-    def __init__(self, policy) -> None:
-        self.policy, self.name = policy, policy.name
-
-    @property
-    def features(self):
-        return self.policy.features
-
-    def reset(self, rngs) -> None:
-        for rng in rngs:
-            rng.uniform(0.3, 1.0, 4)
-        self.policy.reset(rngs)
-
-    def act(self, observations):
-        return self.policy.act(observations)
-
-    def params(self):
-        return self.policy.params()
-
-
 def test_shadow_predicts_an_improvement_the_simulator_confirms(trained) -> None:
     spec, frame, critic, aae, control = trained
     runs = [N_RUNS - 3, N_RUNS - 2, N_RUNS - 1]
@@ -91,7 +69,7 @@ def test_shadow_predicts_an_improvement_the_simulator_confirms(trained) -> None:
 
     # the simulator's verdict: HOFLON in closed loop on exactly the logged runs' noise
     seeds = np.random.SeedSequence(SEED).spawn(N_RUNS)
-    agent = SameNoise(HoflonController(spec, critic, aae, control))
+    agent = AfterBehaviourDraws(HoflonController(spec, critic, aae, control), "poly")
     rollout = run_episodes(spec, agent, [np.random.default_rng(seeds[r]) for r in runs])
     hoflon = rollout.to_pandas(runs).groupby("run_id")["reward"].sum()
     logged = per_run["cumulative_reward"]

@@ -27,6 +27,7 @@ from hoflon_cli.policies.base import LoopFeatures, PaperLoopFeatures, PolyLoopFe
 
 __all__ = [
     "PIPolicy",
+    "AfterBehaviourDraws",
     "PolyPIPolicy",
     "PaperPIPolicy",
     "POLY_BASE_GAINS",
@@ -102,6 +103,44 @@ class PIPolicy:
 
     def act(self, observations: np.ndarray) -> np.ndarray:  # pragma: no cover - abstract
         raise NotImplementedError
+
+
+class AfterBehaviourDraws:
+    """Wraps a policy so every episode first consumes the behaviour PI's gain draws.
+
+    The plant draws its initial state and measurement noise from the episode's generator after
+    the policy's ``reset`` (SPEC 2.3 draw order). With the PI's draws burnt first, a wrapped
+    policy run on a dataset run's generator faces exactly that logged episode's noise, which is
+    how a shadow-mode prediction is checked in closed loop on the simulator.
+
+    Args:
+        policy: The policy to run (any lockstep Policy).
+        plant: The plant whose behaviour PI made the data.
+    """
+
+    def __init__(self, policy: Any, plant: str | PlantSpec) -> None:
+        self.policy = policy
+        self.name = policy.name
+        self._behaviour = PIPolicy.for_plant(plant)
+
+    @property
+    def features(self) -> LoopFeatures:
+        """The wrapped policy's loop features."""
+        return self.policy.features
+
+    def reset(self, rngs: Sequence[np.random.Generator]) -> None:
+        """Burn the behaviour PI's draws from each generator, then reset the wrapped policy."""
+        for rng in rngs:
+            self._behaviour._draw_gains(rng)
+        self.policy.reset(rngs)
+
+    def act(self, observations: np.ndarray) -> np.ndarray:
+        """The wrapped policy's actions."""
+        return self.policy.act(observations)
+
+    def params(self) -> Any:
+        """The wrapped policy's per-episode parameters."""
+        return self.policy.params()
 
 
 class PolyPIPolicy(PIPolicy):
