@@ -37,6 +37,7 @@ __all__ = [
     "read_toml",
     "package_defaults",
     "require",
+    "merge_tables",
 ]
 
 T = TypeVar("T")
@@ -123,11 +124,13 @@ def load_config(
             raise ConfigError(f"unknown profile '{profile}' (known: {known})")
         where = f"profile '{profile}' of {source}"
         layer = _table(_table(profiles, profile, source), section, where)
-        merged = _merge(merged, _check_layer(cls, layer, section, where))
+        merged = merge_tables(merged, _check_layer(cls, layer, section, where))
     if path is not None:
         user = read_toml(path)
         where = Path(path).name
-        merged = _merge(merged, _check_layer(cls, _table(user, section, where), section, where))
+        merged = merge_tables(
+            merged, _check_layer(cls, _table(user, section, where), section, where)
+        )
     try:
         return _build(cls, merged)
     except ConfigError as err:  # a range check in __post_init__: say which table it concerns
@@ -155,11 +158,12 @@ def config_to_dict(config: Any) -> dict[str, Any]:
 # ------------------------------------------------------------------------------------ internals
 
 
-def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+def merge_tables(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
+    """``over`` laid on ``base`` key by key, nested tables merged (how config layers combine)."""
     out = dict(base)
     for key, value in over.items():
         if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _merge(out[key], value)
+            out[key] = merge_tables(out[key], value)
         else:
             out[key] = value
     return out

@@ -354,7 +354,9 @@ class PlantDescription:
         if isinstance(control, dict):
             for key in PLANT_CONTROL_KEYS:
                 control.pop(key, None)
-        return _merge(base, copy.deepcopy(dict(self.config)))
+        from hoflon_cli.config import merge_tables
+
+        return merge_tables(base, copy.deepcopy(dict(self.config)))
 
     # ------------------------------------------------------------------------------- storage
 
@@ -444,17 +446,6 @@ def progress_proximity_reward(
         du = np.diff(np.asarray(actions, dtype=np.float64), axis=0, prepend=actions[:1])
         reward = reward - move_penalty * np.sum(du * du, axis=1)
     return reward
-
-
-def _merge(base: dict[str, Any], over: dict[str, Any]) -> dict[str, Any]:
-    """``over`` laid on ``base`` key by key, nested tables merged (as config layers are)."""
-    out = dict(base)
-    for key, value in over.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _merge(out[key], value)
-        else:
-            out[key] = value
-    return out
 
 
 # ---------------------------------------------------------------------------------- parsing
