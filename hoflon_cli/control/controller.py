@@ -44,6 +44,7 @@ __all__ = [
     "WeightSchedule",
     "objective_scales",
     "initial_action",
+    "constant_action",
     "loop_features_for",
     "STEP_LOG_COLUMNS",
 ]
@@ -70,23 +71,32 @@ def loop_features_for(spec: PlantSpec) -> Any:
     return make_loop_features(spec)
 
 
+def constant_action(spec: PlantSpec, values: Sequence[float], name: str) -> np.ndarray:
+    """A configured constant action ``values`` (the setting ``name``), or the box's middle if empty.
+
+    Raises:
+        ConfigError: Wrong length or outside the bounds.
+    """
+    low, high = spec.action_low, spec.action_high
+    if not values:
+        return (low + high) / 2
+    action = np.asarray(values, dtype=np.float64)
+    if action.shape != low.shape:
+        raise ConfigError(
+            f"{name} needs {len(low)} values for plant {spec.short}, got {len(action)}"
+        )
+    if np.any(action < low) or np.any(action > high):
+        raise ConfigError(f"{name} {list(action)} is outside the action bounds")
+    return action
+
+
 def initial_action(spec: PlantSpec, config: ControlConfig) -> np.ndarray:
     """a_{−1}: ``config.initial_action`` or, if empty, the middle of the action box.
 
     Raises:
         ConfigError: Wrong length or outside the bounds.
     """
-    low, high = spec.action_low, spec.action_high
-    if not config.initial_action:
-        return (low + high) / 2
-    action = np.asarray(config.initial_action, dtype=np.float64)
-    if action.shape != low.shape:
-        raise ConfigError(
-            f"initial_action needs {len(low)} values for plant {spec.short}, got {len(action)}"
-        )
-    if np.any(action < low) or np.any(action > high):
-        raise ConfigError(f"initial_action {list(action)} is outside the action bounds")
-    return action
+    return constant_action(spec, config.initial_action, "initial_action")
 
 
 def objective_scales(critic: Any, aae: Any, config: ControlConfig) -> ObjectiveScales:

@@ -49,7 +49,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from hoflon_cli.config import require
-from hoflon_cli.errors import ConfigError, HoflonError, PlantError
+from hoflon_cli.errors import HoflonError, PlantError
 
 if TYPE_CHECKING:
     from hoflon_cli.plants.base import Plant, PlantSpec
@@ -591,17 +591,9 @@ class PolyPlanner:
 
 def _initial_plan(spec: PlantSpec, config: OracleConfig) -> np.ndarray:
     """The cold-start constant action: ``config.initial_plan`` or the middle of the box."""
-    low, high = spec.action_low, spec.action_high
-    if not config.initial_plan:
-        return (low + high) / 2
-    action = np.asarray(config.initial_plan, dtype=np.float64)
-    if action.shape != low.shape:
-        raise ConfigError(
-            f"initial_plan needs {len(low)} values for plant {spec.short}, got {len(action)}"
-        )
-    if np.any(action < low) or np.any(action > high):
-        raise ConfigError(f"initial_plan {list(action)} is outside the action bounds")
-    return action
+    from hoflon_cli.control.controller import constant_action
+
+    return constant_action(spec, config.initial_plan, "initial_plan")
 
 
 def solver_name(spec: PlantSpec) -> str:
