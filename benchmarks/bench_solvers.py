@@ -16,6 +16,7 @@ Usage::
 
     .venv/bin/python benchmarks/bench_solvers.py --plant poly --models /tmp/models/poly
     .venv/bin/python benchmarks/bench_solvers.py --plant paper --small --n-states 50
+    .venv/bin/python benchmarks/bench_solvers.py --plant paper --models DIR --profile exact
 
 ``--models DIR`` expects ``DIR/data.parquet``, ``DIR/critic`` and ``DIR/aae`` (as written by
 ``QCritic.save``/``AdversarialAutoencoder.save``); without it the models are trained here with
@@ -116,7 +117,15 @@ def bench(
     spec = get_plant_spec(plant)
     scales = objective_scales(critic, aae, config)
     knots = critic_action_knots(critic, spec)
-    objective = Objective(spec, critic, aae, phi_space=config.phi_space, scales=scales, knots=knots)
+    objective = Objective(
+        spec,
+        critic,
+        aae,
+        phi_space=config.phi_space,
+        scales=scales,
+        knots=knots,
+        exact_lines=config.batched.line_rounds > 0,
+    )
     states = _states(frame, spec, n_states, initial_action(spec, config), seed=1)
     t = config.transient
     weights = np.tile([t.w_q, t.w_ae, t.w_du], (n_states, 1))
@@ -196,7 +205,10 @@ def bench(
             **fast_stats,
             "rows_per_step": batched.rows_per_step,
             "critic_rows_per_step": lockstep.n_critic_rows / n_states,
-            "model_calls_per_step": 1 + config.batched.refine_rounds,
+            "model_calls_per_step": lockstep.n_calls,
+            "critic_calls_per_step": lockstep.n_critic_calls,
+            "line_rounds": config.batched.line_rounds,
+            "line_from_previous": config.batched.line_from_previous,
             "lockstep_ms_per_state": lockstep_ms,
             "mean_objective": float(fast_j.mean()),
         },
@@ -235,6 +247,9 @@ def main() -> None:
     parser.add_argument(
         "--config", type=Path, help="TOML with a [control] table (default: package defaults)"
     )
+    parser.add_argument(
+        "--profile", help="a [profiles.NAME] of the plant's config for [control] (e.g. exact)"
+    )
     parser.add_argument("--authors", action="store_true", help="also run the authors' weights")
     parser.add_argument(
         "--threads", type=int, default=1, help="critic threads for single-state solves (0: all)"
@@ -250,8 +265,10 @@ def main() -> None:
         from hoflon_cli.config import package_defaults
 
         if "control" in package_defaults(plant) or args.config is not None:
-            config = load_config(ControlConfig, plant, "control", path=args.config)
-            settings = [("config", config)]
+            config = load_config(
+                ControlConfig, plant, "control", path=args.config, profile=args.profile
+            )
+            settings = [(args.profile or "config", config)]
             if args.authors:
                 settings.append(("authors", authors_config(plant, config)))
         else:  # no [control] table in the package defaults yet: the authors' settings

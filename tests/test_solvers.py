@@ -233,7 +233,12 @@ def test_cell_walk_climbs_one_or_two_critic_cells_per_round():
 
     start = np.array([[0.32, 0.52]])  # cell 6; the bounds and ±0.5 in z are worth 0
     only_bounds = dict(
-        global_points=0, line_steps=1, cloud_points=0, refine_rounds=0, polish_rounds=0
+        global_points=0,
+        line_steps=1,
+        cloud_points=0,
+        refine_rounds=0,
+        polish_rounds=0,
+        line_rounds=0,
     )
     for rounds, cell in ((0, 6), (1, 8), (2, 10), (3, 12), (5, 12)):
         config = BatchedSolverConfig(**only_bounds, walk_rounds=rounds, walk_steps=2)

@@ -78,6 +78,13 @@ class BatchedSolverConfig:
     critic's knots; 0 turns it off)."""
     walk_steps: int = 3
     """Moves per direction and action in a walk round: 2^t cells for t = 0 … walk_steps−1."""
+    line_rounds: int = 2
+    """Rounds of exact line searches after refinement: each action in turn moves to the best
+    cell along it, with Q̂ at every critic cell of the line read from the trees at once
+    (``hoflon_cli.control.lines``; XGBoost critics only, 0 turns it off)."""
+    line_from_previous: bool = False
+    """Also run the line searches from a_{k−1} (where the authors' Powell starts), keeping the
+    better of the two ends."""
     polish_rounds: int = 8
     """Final rounds inside the winner's critic cell (AAE only; needs the critic's knots)."""
     polish_steps: int = 2
@@ -181,6 +188,7 @@ class ControlConfig:
             b.refine_rounds,
             b.walk_rounds,
             b.walk_steps,
+            b.line_rounds,
         )
         if min(counts) < 0:
             raise ConfigError("batched solver counts must not be negative")

@@ -294,6 +294,8 @@ class Objective:
         knots: The critic's split thresholds on each action (:func:`critic_action_knots`). With
             them, candidates of one episode that fall in the same cell of every action (and sit
             on the same bounds) share one critic row: a tree ensemble cannot tell them apart.
+        exact_lines: With knots and an XGBoost critic, also read the trees for
+            :meth:`StepProblem.critic_line` (Q̂ at every cell along one action at once).
     """
 
     def __init__(
@@ -305,6 +307,7 @@ class Objective:
         phi_space: str = "raw",
         scales: ObjectiveScales | None = None,
         knots: Sequence[np.ndarray] | None = None,
+        exact_lines: bool = False,
     ) -> None:
         self.spec = spec
         self.critic = critic
@@ -321,6 +324,9 @@ class Objective:
         if knots is not None:
             # XGBoost compares float32(x) < threshold: cells are counted in float32
             self.knots = [np.unique(np.asarray(k, dtype=np.float32)) for k in knots]
+        self.lines = None
+        if exact_lines and knots is not None:
+            self.lines = _critic_lines(critic, self.critic_layout, spec, knots)
 
     def q_hat(self, rows: np.ndarray) -> np.ndarray:
         """Critic predictions for critic rows, as float64."""
@@ -419,7 +425,9 @@ class StepProblem:
         low, high: (n_act,) action bounds.
         n_rows: Candidate rows evaluated so far (the AAE sees every one).
         n_critic_rows: Rows the critic actually predicted (distinct cells, see ``knots``).
-        n_calls: Model calls so far (one critic and one AAE call each).
+        n_calls: Model calls so far (an AAE call, with a critic call unless the critic values
+            were known).
+        n_critic_calls: Critic predictions so far.
     """
 
     def __init__(
@@ -441,6 +449,7 @@ class StepProblem:
         self.n_rows = 0
         self.n_critic_rows = 0
         self.n_calls = 0
+        self.n_critic_calls = 0
 
     def evaluate(self, candidates: np.ndarray) -> ObjectiveTerms:
         """Terms at candidates (n, m, n_act) for all episodes: one critic and one AAE call.
@@ -458,6 +467,7 @@ class StepProblem:
         self.n_rows += n * m
         self.n_critic_rows += predicted
         self.n_calls += 1
+        self.n_critic_calls += 1
         w = self.weights
         return objective_terms(
             q_hat.reshape(n, m),
@@ -471,14 +481,15 @@ class StepProblem:
         )
 
     def evaluate_in_cell(self, candidates: np.ndarray, q_hat: np.ndarray) -> ObjectiveTerms:
-        """Terms at candidates (n, m, n_act) that share one known critic value per episode.
+        """Terms at candidates (n, m, n_act) whose critic values are already known.
 
         For candidates inside the critic cell (and bound flags) of a point whose Q̂ is known, the
         critic cannot differ; only the AAE is called.
 
         Args:
-            candidates: (n, m, n_act) actions, each episode's inside one cell.
-            q_hat: (n,) the critic value of that cell.
+            candidates: (n, m, n_act) actions.
+            q_hat: (n,) one critic value per episode (each episode's candidates inside one
+                cell), or (n, m) one per candidate.
         """
         candidates = np.asarray(candidates, dtype=np.float64)
         n, m, _ = candidates.shape
@@ -487,8 +498,9 @@ class StepProblem:
         self.n_rows += n * m
         self.n_calls += 1
         w = self.weights
+        q_hat = np.asarray(q_hat, dtype=np.float64)
         return objective_terms(
-            np.repeat(np.asarray(q_hat, dtype=np.float64)[:, None], m, axis=1),
+            np.broadcast_to(q_hat[:, None] if q_hat.ndim == 1 else q_hat, (n, m)).copy(),
             phi.reshape(n, m),
             candidates,
             self.previous[:, None, :],
@@ -497,6 +509,55 @@ class StepProblem:
             w[:, 2:3],
             objective.scales,
         )
+
+    @property
+    def has_lines(self) -> bool:
+        """Whether :meth:`critic_line` is available (the objective reads the critic's trees)."""
+        return self.objective.lines is not None
+
+    def critic_line(
+        self, actions: np.ndarray, q_at: np.ndarray, axis: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Candidates at every critic cell along action ``axis`` and their Q̂, without predicting.
+
+        Each episode's other actions stay at ``actions``; in every cell along ``axis`` the
+        candidate is a_{k−1} projected onto the cell (the least move the cell allows). The
+        values come from the trees (:class:`~hoflon_cli.control.lines.CriticLines`), shifted so
+        that the cell of ``actions`` has the value ``q_at`` (its Q̂ as the critic predicted it):
+        they agree with the critic up to float32 rounding. Requires ``Objective.lines``.
+
+        Args:
+            actions: (n, n_act) the current actions.
+            q_at: (n,) Q̂ at ``actions``.
+            axis: The action to vary.
+
+        Returns:
+            Candidates (n, L, n_act), Q̂ estimates (n, L) and the (L,) mask of non-empty cells.
+        """
+        lines = self.objective.lines
+        if lines is None:
+            raise ValueError("critic_line needs an Objective built with exact_lines")
+        actions = np.asarray(actions, dtype=np.float64)
+        layout = self.objective.critic_layout
+        base = self._critic_base
+        rows = layout.with_actions(base, actions[:, None, :])
+        unheld = np.zeros_like(actions)  # each action's integrator, unheld and held
+        held = None if base.held is None else np.zeros_like(actions)
+        owners = layout.integrator_sources.tolist()
+        for j in range(actions.shape[1]):
+            if j in owners:
+                c = owners.index(j)
+                unheld[:, j] = base.rows[:, layout.integrator_columns[c]]
+                if held is not None and base.held is not None:
+                    held[:, j] = base.held[:, c]
+        sums = lines.line(rows, held, unheld, axis)
+        points, valid = lines.lattice.points(axis, self.previous[:, axis])
+        at = lines.lattice.index(actions)[:, axis]
+        rows_n = np.arange(self.n)
+        estimate = sums + (np.asarray(q_at, dtype=np.float64) - sums[rows_n, at])[:, None]
+        candidates = np.repeat(actions[:, None, :], points.shape[1], axis=1)
+        candidates[:, :, axis] = points
+        return candidates, estimate, valid
 
     def evaluate_one(self, episode: int, action: np.ndarray) -> float:
         """J of one episode at one action (one single-row critic and AAE call, like the authors)."""
@@ -511,11 +572,19 @@ class StepProblem:
         self.n_rows += 1
         self.n_critic_rows += 1
         self.n_calls += 1
+        self.n_critic_calls += 1
         w = self.weights[episode]
         terms = objective_terms(
             q_hat, phi, candidate[0], self.previous[episode], w[0], w[1], w[2], objective.scales
         )
         return float(terms.total[0])
+
+    def absorb_counts(self, other: StepProblem) -> None:
+        """Add the rows and calls spent on ``other`` (a :meth:`subset` of this step)."""
+        self.n_rows += other.n_rows
+        self.n_critic_rows += other.n_critic_rows
+        self.n_calls += other.n_calls
+        self.n_critic_calls += other.n_critic_calls
 
     def subset(self, episodes: np.ndarray) -> StepProblem:
         """The same step restricted to some episodes (shares the call counters' meaning)."""
@@ -528,25 +597,54 @@ class StepProblem:
         )
 
 
+def _critic_lines(
+    critic: Any, layout: FeatureLayout, spec: PlantSpec, knots: Sequence[np.ndarray]
+) -> Any:
+    """The exact line evaluator of an XGBoost critic, or None when it has no readable trees."""
+    from hoflon_cli.control.lines import ActionLattice, CriticLines, read_forest
+
+    booster = getattr(critic, "booster_", None)
+    if booster is None or not hasattr(booster, "save_raw"):
+        return None
+    try:
+        forest = read_forest(booster)
+    except ValueError:
+        return None
+    actions = dict(zip(layout.action_sources.tolist(), layout.action_columns.tolist(), strict=True))
+    owners = dict(
+        zip(layout.integrator_sources.tolist(), layout.integrator_columns.tolist(), strict=True)
+    )
+    d = spec.n_actions
+    lattice = ActionLattice(spec.action_low, spec.action_high, knots)
+    return CriticLines(
+        forest,
+        layout.n_features,
+        [actions.get(j, -1) for j in range(d)],
+        [owners.get(j, -1) for j in range(d)],
+        lattice,
+    )
+
+
 def critic_action_knots(critic: Any, spec: PlantSpec) -> list[np.ndarray] | None:
     """The split thresholds of each action in an XGBoost critic (None if it has no booster).
 
-    Reads ``critic.booster_`` (a fitted ``xgboost.Booster``) from its JSON model; the feature
-    order is the critic's ``features`` (default ``spec.critic_features``).
+    Reads ``critic.booster_`` (a fitted ``xgboost.Booster``) through
+    :func:`~hoflon_cli.control.lines.read_forest`; the feature order is the critic's
+    ``features`` (default ``spec.critic_features``).
     """
-    import json
+    from hoflon_cli.control.lines import read_forest
 
     booster = getattr(critic, "booster_", None)
     if booster is None or not hasattr(booster, "save_raw"):
         return None
     features = list(model_features(critic, spec.critic_features))
     try:
-        model = json.loads(booster.save_raw("json"))
-        trees = model["learner"]["gradient_booster"]["model"]["trees"]
-        index = np.concatenate([np.asarray(t["split_indices"], dtype=np.int64) for t in trees])
-        split = np.concatenate([np.asarray(t["split_conditions"], dtype=np.float64) for t in trees])
-        inner = np.concatenate([np.asarray(t["left_children"], dtype=np.int64) for t in trees])
-    except (KeyError, TypeError, ValueError):  # not a tree booster: no knots
+        forest = read_forest(booster)
+    except ValueError:  # not a tree booster: no knots
         return None
-    inner = inner >= 0
-    return [np.unique(split[inner & (index == features.index(name))]) for name in spec.action_names]
+    inner = forest.left >= 0
+    split = forest.threshold.astype(np.float64)
+    return [
+        np.unique(split[inner & (forest.feature == features.index(name))])
+        for name in spec.action_names
+    ]

@@ -16,11 +16,12 @@ lockstep episode i, starting from a warm start a_{k−1}, and return actions ins
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 
 from hoflon_cli.control.config import BatchedSolverConfig, ControlConfig, PortfolioConfig
+from hoflon_cli.control.lines import float32_cell_range
 from hoflon_cli.control.objective import ObjectiveTerms, StepProblem
 
 __all__ = [
@@ -137,9 +138,7 @@ class ActionWarp:
         for j, edges in enumerate(self._edges):
             values = cells_of[..., j].astype(np.float32)
             c = np.searchsorted(edges, values, side="right")
-            lower = np.where(c > 0, edges[np.maximum(c - 1, 0)], -np.inf).astype(np.float64)
-            below = np.nextafter(edges[np.minimum(c, len(edges) - 1)], np.float32(-np.inf))
-            upper = np.where(c < len(edges), below, np.inf).astype(np.float64)
+            lower, upper = float32_cell_range(edges, c)
             out[..., j] = np.clip(points[..., j], lower, upper)
         return np.clip(out, self.low, self.high)
 
@@ -161,9 +160,7 @@ class ActionWarp:
         lower, upper = np.empty_like(a), np.empty_like(a)
         for j, edges in enumerate(self._edges):
             c = np.searchsorted(edges, a[:, j].astype(np.float32), side="right")
-            lo = np.where(c > 0, edges[np.maximum(c - 1, 0)], -np.inf).astype(np.float64)
-            below = np.nextafter(edges[np.minimum(c, len(edges) - 1)], np.float32(-np.inf))
-            hi = np.where(c < len(edges), below, np.inf).astype(np.float64)
+            lo, hi = float32_cell_range(edges, c)
             inside_low = np.nextafter(self.low[j], np.inf)
             inside_high = np.nextafter(self.high[j], -np.inf)
             on_bound = (a[:, j] <= self.low[j]) | (a[:, j] >= self.high[j])
@@ -245,7 +242,9 @@ class BatchedSolver:
         first = 1 + c.global_points + 2 * self.dim + len(self._line) + sum(map(len, self._clouds))
         per_start = 2 + len(self._refine_line) + c.refine_cloud_points
         walk = c.walk_rounds * (1 + len(self._walk)) if self.warp.has_cells else 0
-        return first + c.refine_rounds * max(1, c.refine_starts) * per_start + walk
+        # the line searches' ends, scored with the critic (the lines themselves read the trees)
+        lines = (2 if c.line_from_previous else 1) if c.line_rounds and self.warp.has_cells else 0
+        return first + c.refine_rounds * max(1, c.refine_starts) * per_start + walk + lines
 
     @staticmethod
     def _best_moves(
@@ -303,6 +302,7 @@ class BatchedSolver:
         candidates = warp.to_action(z)
         candidates[:, 0] = start  # exactly the warm start, whatever the warp's rounding
         terms = problem.evaluate(candidates)
+        start_terms = terms.take((rows, 0))
         total = terms.total
         n_evaluations = np.full(n, candidates.shape[1], dtype=np.int64)
         moves, improves = self._best_moves(
@@ -364,6 +364,11 @@ class BatchedSolver:
         if config.walk_rounds and warp.has_cells:
             action, value, terms_at, extra = self._cell_walk(problem, action, value, terms_at)
             n_evaluations += extra
+        if config.line_rounds and warp.has_cells and problem.has_lines:
+            action, value, terms_at, extra = self._line_searches(
+                problem, (action, value, terms_at), (start, start_terms)
+            )
+            n_evaluations += extra
         if config.polish_rounds and warp.has_cells:
             action, terms_at, extra = self._polish(problem, action, value, terms_at)
             n_evaluations += extra
@@ -380,7 +385,6 @@ class BatchedSolver:
         Each round also tries the sum of the last round's best improving per-action moves.
         """
         n, dim = action.shape
-        rows = np.arange(n)
         width = 1.0 / np.asarray(self.warp.n_cells, dtype=np.float64)  # (d,) z-width of a cell
         pattern = self._walk * width[None, :]  # (m, d) moves in z
         target = self.warp.to_search(action)  # the last round's joint move (none at first)
@@ -394,12 +398,68 @@ class BatchedSolver:
             total = trial.total
             cells, _ = self._best_moves(self._walk, total[:, 1:], value)
             target = z + cells * width[None, :]
-            index = np.argmax(total, axis=1)
-            better = total[rows, index] > value
-            action = np.where(better[:, None], candidates[rows, index], action)
-            value = np.where(better, total[rows, index], value)
-            terms = _select(better, trial.take((rows, index)), terms)
+            action, value, terms = _keep_best(candidates, total, trial, action, value, terms)
         return action, value, terms, spent
+
+    def _line_search(
+        self, problem: StepProblem, action: np.ndarray, value: np.ndarray, terms: ObjectiveTerms
+    ) -> tuple[np.ndarray, np.ndarray, ObjectiveTerms, int]:
+        """Exact coordinate line searches on the critic's grid (Gauss–Seidel over the actions).
+
+        For each action in turn, Q̂ at every critic cell along it comes from the trees at once
+        (:meth:`StepProblem.critic_line`) and φ_lat from one AAE pass; the action moves to the
+        best cell (each cell's point nearest a_{k−1}) when that beats the current value. This is
+        Powell's coordinate search made exact and global along each line, without a critic
+        call: the values from the trees equal the critic's up to float32 rounding, and
+        :meth:`_line_searches` re-scores the ends with the critic itself.
+
+        Returns:
+            The ends, their estimated values and terms, and the cells scored per episode.
+        """
+        spent = 0
+        for _ in range(self.config.line_rounds):
+            for axis in range(self.dim):
+                candidates, estimate, valid = problem.critic_line(action, terms.q_hat, axis)
+                trial = problem.evaluate_in_cell(candidates, estimate)
+                spent += candidates.shape[1]
+                total = np.where(valid[None, :], trial.total, -np.inf)
+                action, value, terms = _keep_best(candidates, total, trial, action, value, terms)
+        return action, value, terms, spent
+
+    def _line_searches(
+        self,
+        problem: StepProblem,
+        found: tuple[np.ndarray, np.ndarray, ObjectiveTerms],
+        start: tuple[np.ndarray, ObjectiveTerms],
+    ) -> tuple[np.ndarray, np.ndarray, ObjectiveTerms, int]:
+        """Line searches from the refined action (and from a_{k−1}), re-scored in one call.
+
+        With ``line_from_previous`` the two searches run as 2n episodes of one problem. Their
+        ends are then scored with the critic and the AAE in one call, and each episode keeps
+        the best of the refined action and the ends (the refined action on ties), so float32
+        rounding in the trees' values can never make the result worse.
+        """
+        n = len(found[0])
+        rows = np.arange(n)
+        action, value, terms = found
+        starts = [(action, value, terms)]
+        if self.config.line_from_previous:
+            starts.append((start[0], start[1].total, start[1]))
+        k = len(starts)
+        pool = problem if k == 1 else problem.subset(np.tile(rows, k))
+        stacked = [np.concatenate([s[i] for s in starts]) for i in (0, 1)]
+        stacked_terms = _concatenate([s[2] for s in starts])
+        ends, _, _, spent = self._line_search(pool, stacked[0], stacked[1], stacked_terms)
+        if pool is not problem:
+            problem.absorb_counts(pool)
+        ends = ends.reshape(k, n, self.dim).transpose(1, 0, 2)  # (n, k, d)
+        scored = problem.evaluate(ends)
+        index = np.argmax(scored.total, axis=1)
+        best = scored.total[rows, index]
+        better = best > value
+        action = np.where(better[:, None], ends[rows, index], action)
+        terms = _select(better, scored.take((rows, index)), terms)
+        return action, np.where(better, best, value), terms, k * (spent + 1)
 
     def _polish(
         self, problem: StepProblem, action: np.ndarray, value: np.ndarray, terms: ObjectiveTerms
@@ -410,7 +470,6 @@ class BatchedSolver:
         penalty change: a pattern search over the cell's inner box needs no critic call.
         """
         n, dim = action.shape
-        rows = np.arange(n)
         lower, upper = self.warp.cell_box(action)
         half = (upper - lower) / 2
         pattern = self._polish_line
@@ -425,22 +484,49 @@ class BatchedSolver:
             spent += candidates.shape[1]
             total = trial.total
             moves, improves = self._best_moves(pattern, total, value)
-            index = np.argmax(total, axis=1)
-            better = total[rows, index] > value
-            action = np.where(better[:, None], candidates[rows, index], action)
-            value = np.where(better, total[rows, index], value)
-            terms = _select(better, trial.take((rows, index)), terms)
+            action, value, terms = _keep_best(candidates, total, trial, action, value, terms)
             half = np.where(improves, 2.0 * np.abs(half * moves), half * 0.5)
         return action, terms, spent
+
+
+_TERM_NAMES = tuple(f.name for f in fields(ObjectiveTerms))
+
+
+def _keep_best(
+    candidates: np.ndarray,
+    total: np.ndarray,
+    trial: ObjectiveTerms,
+    action: np.ndarray,
+    value: np.ndarray,
+    terms: ObjectiveTerms,
+) -> tuple[np.ndarray, np.ndarray, ObjectiveTerms]:
+    """Each episode's best candidate (the earliest on ties) where it beats ``value``.
+
+    Args:
+        candidates: (n, m, d) candidates, ``total`` (n, m) their objective, ``trial`` their terms.
+        action, value, terms: The current (n, d) actions, (n,) values and terms.
+    """
+    rows = np.arange(len(value))
+    index = np.argmax(total, axis=1)
+    better = total[rows, index] > value
+    return (
+        np.where(better[:, None], candidates[rows, index], action),
+        np.where(better, total[rows, index], value),
+        _select(better, trial.take((rows, index)), terms),
+    )
+
+
+def _concatenate(parts: Sequence[ObjectiveTerms]) -> ObjectiveTerms:
+    """Terms of several batches of episodes, one after the other (arrays of shape (n_i,))."""
+    return ObjectiveTerms(
+        *(np.concatenate([getattr(p, name) for p in parts]) for name in _TERM_NAMES)
+    )
 
 
 def _select(mask: np.ndarray, a: ObjectiveTerms, b: ObjectiveTerms) -> ObjectiveTerms:
     """Terms of ``a`` where ``mask`` else of ``b`` (arrays of shape (n,))."""
     return ObjectiveTerms(
-        *(
-            np.where(mask, getattr(a, name), getattr(b, name))
-            for name in ("q_hat", "phi_lat", "move_sq", "value", "manifold", "move")
-        )
+        *(np.where(mask, getattr(a, name), getattr(b, name)) for name in _TERM_NAMES)
     )
 
 
