@@ -219,3 +219,16 @@ def test_objectives_without_trees_have_no_lines():
     assert not problem.has_lines
     with pytest.raises(ValueError, match="exact_lines"):
         problem.critic_line(np.full((1, 2), 0.5), np.zeros(1), 0)
+
+
+def test_shipped_settings_turn_the_line_searches_on_where_they_were_chosen():
+    from hoflon_cli.config import load_config
+    from hoflon_cli.control.config import ControlConfig
+
+    poly = load_config(ControlConfig, "poly", "control").batched
+    paper = load_config(ControlConfig, "paper", "control").batched
+    exact = load_config(ControlConfig, "paper", "control", profile="exact").batched
+    assert poly.line_rounds == 2 and not poly.line_from_previous
+    assert paper.line_rounds == 0
+    assert exact.line_rounds == 2 and exact.line_from_previous
+    assert exact.global_points == paper.global_points  # the profile changes only the lines
