@@ -78,8 +78,8 @@ class ActionLattice:
             inner = edges[(edges > lo32) & (edges < hi32)]
             self._inner.append(inner)
             # interior cell k (1-based) is float32 cell k − 1 of the inner edges, strictly
-            # inside the box (a bound itself holds the integrator)
-            # (high_j itself closes the last cell: no float32 value of the cell reaches it)
+            # inside the box (a bound itself holds the integrator); high_j closes the last
+            # cell, so none of its float32 values reaches high_j
             cells = np.arange(len(inner) + 1)
             starts, ends = float32_cell_range(np.append(inner, hi32), cells)
             starts = np.maximum(starts, np.nextafter(self.low[j], np.inf))
@@ -93,7 +93,12 @@ class ActionLattice:
         return tuple(len(x) for x in self.lower)
 
     def index(self, actions: np.ndarray) -> np.ndarray:
-        """Lattice index of each action (shape (..., d)), as the critic sees it."""
+        """Lattice index of each action (shape (..., d)), as the critic sees it.
+
+        (An action within half a float32 step below ``high_j`` is counted in the last cell
+        although the critic sees ``high_j``; only a threshold exactly at ``high_j`` tells them
+        apart, and the solver re-scores its choices with the critic.)
+        """
         a = np.asarray(actions, dtype=np.float64)
         out = np.empty(a.shape, dtype=np.int64)
         for j, inner in enumerate(self._inner):
@@ -245,21 +250,6 @@ class CriticLines:
         for axis, column in enumerate(self.integrator_columns):
             if column >= 0:
                 tag[inner & (forest.feature == column)] |= (axis + 1) << 16
-        # bits 24–30: the actions split on (or through their integrators) anywhere below a
-        # node; a walk that has not branched yet stops where its action is no longer split:
-        # the rest of that tree is the same leaf for the whole line, a constant that
-        # ``StepProblem.critic_line`` shifts away (all bits set beyond seven actions)
-        axes = np.zeros(len(tag), dtype=np.int64)
-        for axis, column in enumerate(action_columns):
-            if axis < 7 and column >= 0:
-                axes[inner & (forest.feature == column)] |= 1 << axis
-        for axis, column in enumerate(self.integrator_columns):
-            if axis < 7 and column >= 0:
-                axes[inner & (forest.feature == column)] |= 1 << axis
-        below = (
-            _axes_below(forest.left, axes) if len(lattice.sizes) <= 7 else np.full_like(axes, 127)
-        )
-        tag |= below << 24
         nodes = np.empty((len(tag), 4), dtype=np.int32)
         nodes[:, 0] = forest.left
         nodes[:, 1] = tag
@@ -336,7 +326,6 @@ def _line_kernel(  # pragma: no cover - compiled; tested through CriticLines.lin
     stack_lo = np.empty(stack_size, dtype=np.int64)
     stack_hi = np.empty(stack_size, dtype=np.int64)
     action_tag = axis + 1
-    axis_bit = 1 << min(axis, 6)
     for r in range(roots.shape[0]):  # tree-major: one tree stays in cache for all episodes
         for e in range(n):
             stack_node[0], stack_lo[0], stack_hi[0] = roots[r], 0, size - 1
@@ -347,9 +336,6 @@ def _line_kernel(  # pragma: no cover - compiled; tested through CriticLines.lin
                 leaf = True
                 while nodes[node, 0] >= 0:
                     left, tag = nodes[node, 0], nodes[node, 1]
-                    if (tag >> 24) & axis_bit == 0 and lo == 0 and hi == size - 1:
-                        leaf = False  # one leaf for the whole line: a constant
-                        break
                     t = values[node, 3]
                     if (tag >> 8) & 255 == action_tag:
                         p = nodes[node, 2]
@@ -381,16 +367,6 @@ def _line_kernel(  # pragma: no cover - compiled; tested through CriticLines.lin
                     steps[e, lo] += values[node, 3]
                     steps[e, hi + 1] -= values[node, 3]
     return steps
-
-
-@_kernel
-def _axes_below(left, own):  # pragma: no cover - compiled; tested through CriticLines.line
-    """Bit masks of the axes split at or below each node (children follow their parents)."""
-    below = own.copy()
-    for node in range(len(left) - 1, -1, -1):
-        if left[node] >= 0:
-            below[node] |= below[left[node]] | below[left[node] + 1]
-    return below
 
 
 def _max_depth(left: np.ndarray, right: np.ndarray, roots: np.ndarray) -> int:

@@ -597,32 +597,43 @@ class StepProblem:
         )
 
 
-def _critic_lines(
-    critic: Any, layout: FeatureLayout, spec: PlantSpec, knots: Sequence[np.ndarray]
-) -> Any:
-    """The exact line evaluator of an XGBoost critic, or None when it has no readable trees."""
-    from hoflon_cli.control.lines import ActionLattice, CriticLines, read_forest
+def _critic_forest(critic: Any) -> Any:
+    """The trees of an XGBoost critic (``critic.booster_``), or None when it has none."""
+    from hoflon_cli.control.lines import read_forest
 
     booster = getattr(critic, "booster_", None)
     if booster is None or not hasattr(booster, "save_raw"):
         return None
     try:
-        forest = read_forest(booster)
-    except ValueError:
+        return read_forest(booster)
+    except ValueError:  # not a tree booster
+        return None
+
+
+def _critic_lines(
+    critic: Any, layout: FeatureLayout, spec: PlantSpec, knots: Sequence[np.ndarray]
+) -> Any:
+    """The exact line evaluator of an XGBoost critic, or None when its trees cannot be walked."""
+    from hoflon_cli.control.lines import ActionLattice, CriticLines
+
+    forest = _critic_forest(critic)
+    if forest is None:
         return None
     actions = dict(zip(layout.action_sources.tolist(), layout.action_columns.tolist(), strict=True))
     owners = dict(
         zip(layout.integrator_sources.tolist(), layout.integrator_columns.tolist(), strict=True)
     )
     d = spec.n_actions
-    lattice = ActionLattice(spec.action_low, spec.action_high, knots)
-    return CriticLines(
-        forest,
-        layout.n_features,
-        [actions.get(j, -1) for j in range(d)],
-        [owners.get(j, -1) for j in range(d)],
-        lattice,
-    )
+    try:
+        return CriticLines(
+            forest,
+            layout.n_features,
+            [actions.get(j, -1) for j in range(d)],
+            [owners.get(j, -1) for j in range(d)],
+            ActionLattice(spec.action_low, spec.action_high, knots),
+        )
+    except ValueError:  # a tree layout the walk does not handle: search without lines
+        return None
 
 
 def critic_action_knots(critic: Any, spec: PlantSpec) -> list[np.ndarray] | None:
@@ -632,16 +643,10 @@ def critic_action_knots(critic: Any, spec: PlantSpec) -> list[np.ndarray] | None
     :func:`~hoflon_cli.control.lines.read_forest`; the feature order is the critic's
     ``features`` (default ``spec.critic_features``).
     """
-    from hoflon_cli.control.lines import read_forest
-
-    booster = getattr(critic, "booster_", None)
-    if booster is None or not hasattr(booster, "save_raw"):
+    forest = _critic_forest(critic)
+    if forest is None:
         return None
     features = list(model_features(critic, spec.critic_features))
-    try:
-        forest = read_forest(booster)
-    except ValueError:  # not a tree booster: no knots
-        return None
     inner = forest.left >= 0
     split = forest.threshold.astype(np.float64)
     return [

@@ -439,27 +439,25 @@ class BatchedSolver:
         the best of the refined action and the ends (the refined action on ties), so float32
         rounding in the trees' values can never make the result worse.
         """
-        n = len(found[0])
-        rows = np.arange(n)
         action, value, terms = found
+        n = len(action)
         starts = [(action, value, terms)]
         if self.config.line_from_previous:
             starts.append((start[0], start[1].total, start[1]))
         k = len(starts)
-        pool = problem if k == 1 else problem.subset(np.tile(rows, k))
-        stacked = [np.concatenate([s[i] for s in starts]) for i in (0, 1)]
-        stacked_terms = _concatenate([s[2] for s in starts])
-        ends, _, _, spent = self._line_search(pool, stacked[0], stacked[1], stacked_terms)
+        pool = problem if k == 1 else problem.subset(np.tile(np.arange(n), k))
+        ends, _, _, spent = self._line_search(
+            pool,
+            np.concatenate([s[0] for s in starts]),
+            np.concatenate([s[1] for s in starts]),
+            _concatenate([s[2] for s in starts]),
+        )
         if pool is not problem:
             problem.absorb_counts(pool)
         ends = ends.reshape(k, n, self.dim).transpose(1, 0, 2)  # (n, k, d)
         scored = problem.evaluate(ends)
-        index = np.argmax(scored.total, axis=1)
-        best = scored.total[rows, index]
-        better = best > value
-        action = np.where(better[:, None], ends[rows, index], action)
-        terms = _select(better, scored.take((rows, index)), terms)
-        return action, np.where(better, best, value), terms, k * (spent + 1)
+        action, value, terms = _keep_best(ends, scored.total, scored, action, value, terms)
+        return action, value, terms, k * (spent + 1)
 
     def _polish(
         self, problem: StepProblem, action: np.ndarray, value: np.ndarray, terms: ObjectiveTerms
