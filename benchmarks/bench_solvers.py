@@ -124,7 +124,7 @@ def bench(
         phi_space=config.phi_space,
         scales=scales,
         knots=knots,
-        exact_lines=config.batched.line_rounds > 0,
+        exact_lines=config.exact_lines,
     )
     states = _states(frame, spec, n_states, initial_action(spec, config), seed=1)
     t = config.transient

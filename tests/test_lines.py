@@ -187,15 +187,21 @@ def test_line_search_runs_from_both_starts_in_the_same_calls():
     _, problem, knots = _problem(spec, critic, n=3, seed=6)
     config = _line_only(line_rounds=2, line_from_previous=True)
     solver = BatchedSolver(config, spec.action_low, spec.action_high, knots)
-    result = solver.solve(problem, problem.previous)
+    start = np.random.default_rng(7).uniform(spec.action_low, spec.action_high, (3, 4))
+    result = solver.solve(problem, start)  # a warm start away from a_{k-1}: two searches
     # round 0, one AAE pass per action and round (both starts in each), one critic call
     assert problem.n_calls == 1 + 2 * spec.n_actions + 1
     assert problem.n_critic_rows <= 3 * solver.rows_per_step
     assert solver.rows_per_step == 1 + 2 * spec.n_actions + 2 * spec.n_actions + 2
+    _, again, _ = _problem(spec, critic, n=3, seed=6)
+    refined_only = BatchedSolver(
+        _line_only(line_rounds=2), spec.action_low, spec.action_high, knots
+    )
+    assert np.all(result.terms.total >= refined_only.solve(again, start).terms.total)
     alone = BatchedSolver(config, spec.action_low, spec.action_high, knots)
     for i in range(3):
         _, one, _ = _problem(spec, critic, n=3, seed=6)
-        single = alone.solve(one.subset(np.array([i])), one.previous[[i]])
+        single = alone.solve(one.subset(np.array([i])), start[[i]])
         np.testing.assert_array_equal(single.actions[0], result.actions[i])
 
 

@@ -198,6 +198,12 @@ class ControlConfig:
             raise ConfigError("batched solver needs refine_shrink in (0, 1] and line_radius > 0")
 
     @property
+    def exact_lines(self) -> bool:
+        """Whether the solver runs exact line searches (the objective must read the trees)."""
+        b = self.batched
+        return self.solver == "batched" and b.warp == "critic" and b.line_rounds > 0
+
+    @property
     def transient(self) -> Weights:
         """Weights applied until the process settles."""
         return Weights(self.w_q, self.w_ae, self.w_du)

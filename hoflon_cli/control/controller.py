@@ -213,7 +213,6 @@ class HoflonController:
         self.scales = scales if scales is not None else objective_scales(critic, aae, self.config)
         # the critic's split thresholds: exact cell sharing and the batched solver's warp
         knots = critic_action_knots(critic, spec)
-        exact_lines = self.config.solver == "batched" and self.config.batched.line_rounds > 0
         self.objective = Objective(
             spec,
             critic,
@@ -221,7 +220,7 @@ class HoflonController:
             phi_space=self.config.phi_space,
             scales=self.scales,
             knots=knots,
-            exact_lines=exact_lines,
+            exact_lines=self.config.exact_lines,
         )
         warp = knots if self.config.batched.warp == "critic" else None
         self.solver = make_solver(self.config, spec.action_low, spec.action_high, warp)
