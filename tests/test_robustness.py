@@ -9,6 +9,7 @@ the console script is ``benchmarks/robustness_matrix.py``.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import hashlib
 import io
@@ -18,7 +19,9 @@ import os
 import shutil
 import sys
 import tempfile
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -540,6 +543,48 @@ def _run_unprivileged(args: list[str], queue) -> None:
     queue.put((result.exit_code, result.stderr, result.output))
 
 
+@contextlib.contextmanager
+def _read_only_copy(base_store: Path) -> Iterator[tuple[Path, Callable[..., str]]]:
+    """A read-only copy of ``base_store`` and a runner of commands on it as an unprivileged user.
+
+    The runner asserts exit code 2 and returns the single stderr line; on leaving, the copy must
+    hold the bytes it started with.
+    """
+    base = Path(tempfile.mkdtemp(prefix="hoflon-ro-"))
+    root = base / "store"
+    try:
+        os.chmod(base, 0o755)
+        shutil.copytree(base_store, root, symlinks=True)
+        before = snapshot(root)
+        folders = [root, *(p for p in root.rglob("*") if p.is_dir())]
+        for folder in folders:
+            os.chmod(folder, 0o555)
+
+        def run(*args: str) -> str:
+            ctx = multiprocessing.get_context("fork")
+            queue = ctx.Queue()
+            command = ["--store", str(root), *args]
+            child = ctx.Process(target=_run_unprivileged, args=(command, queue))
+            child.start()
+            code, stderr, output = queue.get(timeout=120)
+            child.join(30)
+            assert code == 2, output
+            [line] = stderr.strip().splitlines()
+            assert "Traceback" not in output
+            return line
+
+        yield base, run
+        for folder in folders:
+            os.chmod(folder, 0o755)
+        assert snapshot(root) == before
+        assert all(r.ok for r in ArtifactStore(root).verify())
+    finally:
+        for folder in [root, *root.rglob("*")]:
+            if folder.is_dir() and not folder.is_symlink():
+                os.chmod(folder, 0o755)
+        shutil.rmtree(base)
+
+
 @pytest.mark.parametrize(
     "args",
     [
@@ -550,37 +595,36 @@ def _run_unprivileged(args: list[str], queue) -> None:
     ],
 )
 def test_a_store_without_write_permission(args: tuple[str, ...], base_store: Path) -> None:
-    base = Path(tempfile.mkdtemp(prefix="hoflon-ro-"))
-    root = base / "store"
-    try:
-        os.chmod(base, 0o755)
-        shutil.copytree(base_store, root, symlinks=True)
-        before = snapshot(root)
-        folders = [root, *(p for p in root.rglob("*") if p.is_dir())]
-        for folder in folders:
-            os.chmod(folder, 0o555)
+    with _read_only_copy(base_store) as (base, run):
         # the same command on a writable copy first: every module it imports is loaded as root
         scratch = base / "scratch"
         shutil.copytree(base_store, scratch, symlinks=True)
         assert runner.invoke(app, ["--store", str(scratch), *args]).exit_code == 0
-        ctx = multiprocessing.get_context("fork")
-        queue = ctx.Queue()
-        child = ctx.Process(target=_run_unprivileged, args=(["--store", str(root), *args], queue))
-        child.start()
-        code, stderr, output = queue.get(timeout=120)
-        child.join(30)
-        assert code == 2, output
-        [line] = stderr.strip().splitlines()
-        assert "not writable" in line and "Traceback" not in output
-        for folder in folders:
-            os.chmod(folder, 0o755)
-        assert snapshot(root) == before
-        assert all(r.ok for r in ArtifactStore(root).verify())
-    finally:
-        for folder in [root, *root.rglob("*")]:
-            if folder.is_dir() and not folder.is_symlink():
-                os.chmod(folder, 0o755)
-        shutil.rmtree(base)
+        assert "not writable" in run(*args)
+
+
+@pytest.mark.parametrize(
+    ("args", "work"),
+    [
+        (("train-critic", "--plant", "poly", *SMALL), "hoflon_cli.learn.critic.train_critic"),
+        (("train-aae", "--plant", "poly", *SMALL), "hoflon_cli.learn.aae.train_aae"),
+        (
+            ("control", "--plant", "poly", "--policy", "pi", "--episodes", "1", "--steps", "2"),
+            "hoflon_cli.control.closed_loop.evaluate",
+        ),
+    ],
+)
+def test_a_read_only_store_fails_before_the_work(
+    args: tuple[str, ...], work: str, base_store: Path, monkeypatch
+) -> None:
+    """Minutes of training or episodes are not spent on results that cannot be stored."""
+
+    def refuse(*_args: Any, **_kwargs: Any) -> None:
+        raise AssertionError("the work started on a read-only store")
+
+    with _read_only_copy(base_store) as (_, run):
+        monkeypatch.setattr(work, refuse)
+        assert "not writable" in run(*args)
 
 
 # ------------------------------------------------------------------------------ simulator faults

@@ -448,6 +448,16 @@ class ArtifactStore:
 
     # ------------------------------------------------------------------ writing
 
+    def check_writable(self) -> None:
+        """Fail now if a new artifact could not be written (before minutes of work, not after).
+
+        Creates the store if needed, then makes and removes a scratch directory in it.
+
+        Raises:
+            StoreError: the store cannot be created or is not writable.
+        """
+        self._discard(self._make_temp_dir("probe"))
+
     def create(
         self,
         kind: str,
