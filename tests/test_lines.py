@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -234,7 +236,10 @@ def test_shipped_settings_turn_the_line_searches_on_where_they_were_chosen():
     poly = load_config(ControlConfig, "poly", "control").batched
     paper = load_config(ControlConfig, "paper", "control").batched
     exact = load_config(ControlConfig, "paper", "control", profile="exact").batched
+    fast = load_config(ControlConfig, "paper", "control", profile="fast").batched
     assert poly.line_rounds == 2 and not poly.line_from_previous
-    assert paper.line_rounds == 0
-    assert exact.line_rounds == 2 and exact.line_from_previous
-    assert exact.global_points == paper.global_points  # the profile changes only the lines
+    assert paper.line_rounds == 2 and paper.line_from_previous
+    assert fast.line_rounds == 0  # the cheap profile stays without them
+    # the exact profile adds refinement rounds before the same line searches
+    assert exact.refine_rounds > paper.refine_rounds
+    assert replace(exact, refine_rounds=paper.refine_rounds) == paper
