@@ -191,8 +191,8 @@ def test_line_search_runs_from_both_starts_in_the_same_calls():
     solver = BatchedSolver(config, spec.action_low, spec.action_high, knots)
     start = np.random.default_rng(7).uniform(spec.action_low, spec.action_high, (3, 4))
     result = solver.solve(problem, start)  # a warm start away from a_{k-1}: two searches
-    # round 0, one AAE pass per action and round (both starts in each), one critic call
-    assert problem.n_calls == 1 + 2 * spec.n_actions + 1
+    # round 0, at most one AAE pass per action and round (both starts in each), one critic call
+    assert 2 <= problem.n_calls <= 1 + 2 * spec.n_actions + 1
     assert problem.n_critic_rows <= 3 * solver.rows_per_step
     assert solver.rows_per_step == 1 + 2 * spec.n_actions + 2 * spec.n_actions + 2
     _, again, _ = _problem(spec, critic, n=3, seed=6)
@@ -205,6 +205,47 @@ def test_line_search_runs_from_both_starts_in_the_same_calls():
         _, one, _ = _problem(spec, critic, n=3, seed=6)
         single = alone.solve(one.subset(np.array([i])), start[[i]])
         np.testing.assert_array_equal(single.actions[0], result.actions[i])
+
+
+class SquareManifold(NoManifold):
+    """φ_lat = the mean square of the AAE features: positive and different in every cell."""
+
+    def reconstruction_error(self, X, space="raw"):
+        return np.mean(np.asarray(X) ** 2, axis=1)
+
+
+def test_cells_that_cannot_win_skip_the_aae_and_change_nothing():
+    spec = PAPER
+    critic = ToyCritic(spec, seed=8)
+    knots = critic_action_knots(critic, spec)
+    objective = Objective(spec, critic, SquareManifold(spec), knots=knots, exact_lines=True)
+    rng = np.random.default_rng(9)
+    n = 6
+    problem = objective.problem(
+        rng.uniform(-1, 1, (n, len(spec.observations))),
+        rng.uniform(-1, 1, (n, len(spec.errors))),
+        rng.uniform(-0.4, 0.6, (n, len(spec.integrators))),
+        rng.uniform(spec.action_low, spec.action_high, (n, spec.n_actions)),
+        np.tile([1.0, 2.0, 0.3], (n, 1)),
+    )
+    action = rng.uniform(spec.action_low, spec.action_high, (n, spec.n_actions))
+    here = problem.evaluate(action[:, None, :]).take((slice(None), 0))
+    for axis in range(spec.n_actions):
+        candidates, estimate, _ = problem.critic_line(action, here.q_hat, axis)
+        before = problem.n_rows
+        full = problem.evaluate_in_cell(candidates, estimate)
+        scored = problem.n_rows - before
+        pruned = problem.evaluate_in_cell(candidates, estimate, beat=here.total)
+        kept = np.isfinite(pruned.total)
+        assert 0 < problem.n_rows - before - scored < scored  # fewer AAE rows, not none
+        for name in ("q_hat", "phi_lat", "move_sq", "value", "manifold", "move"):
+            np.testing.assert_array_equal(getattr(pruned, name)[kept], getattr(full, name)[kept])
+        floor = np.broadcast_to(here.total[:, None], full.total.shape)
+        assert np.all(full.total[~kept] <= floor[~kept])  # none of them could have won
+        assert np.all(pruned.total[~kept] == -np.inf)
+        best = np.where(full.total.max(axis=1) > here.total, full.total.argmax(axis=1), -1)
+        best_pruned = np.where(kept.any(axis=1), pruned.total.argmax(axis=1), -1)
+        assert best.tolist() == best_pruned.tolist()
 
 
 def test_objectives_without_trees_have_no_lines():

@@ -463,24 +463,30 @@ class StepProblem:
         q_hat, predicted = objective.q_hat_candidates(
             objective.critic_layout.with_actions(self._critic_base, candidates), candidates
         )
-        phi = objective.phi_lat(objective.aae_layout.with_actions(self._aae_base, candidates))
+        phi = self._phi(candidates)
         self.n_rows += n * m
         self.n_critic_rows += predicted
         self.n_calls += 1
         self.n_critic_calls += 1
+        return self._terms(q_hat.reshape(n, m), phi.reshape(n, m), candidates)
+
+    def _terms(self, q_hat: np.ndarray, phi: np.ndarray, candidates: np.ndarray) -> ObjectiveTerms:
+        """The objective's terms at candidates (n, m, n_act) from their Q̂ and φ_lat (n, m)."""
         w = self.weights
         return objective_terms(
-            q_hat.reshape(n, m),
-            phi.reshape(n, m),
+            q_hat,
+            phi,
             candidates,
             self.previous[:, None, :],
             w[:, 0:1],
             w[:, 1:2],
             w[:, 2:3],
-            objective.scales,
+            self.objective.scales,
         )
 
-    def evaluate_in_cell(self, candidates: np.ndarray, q_hat: np.ndarray) -> ObjectiveTerms:
+    def evaluate_in_cell(
+        self, candidates: np.ndarray, q_hat: np.ndarray, beat: np.ndarray | None = None
+    ) -> ObjectiveTerms:
         """Terms at candidates (n, m, n_act) whose critic values are already known.
 
         For candidates inside the critic cell (and bound flags) of a point whose Q̂ is known, the
@@ -490,25 +496,39 @@ class StepProblem:
             candidates: (n, m, n_act) actions.
             q_hat: (n,) one critic value per episode (each episode's candidates inside one
                 cell), or (n, m) one per candidate.
+            beat: (n,) values to beat, or None. A candidate whose objective cannot exceed its
+                episode's value even with φ_lat = 0 is not passed to the AAE: its φ_lat and
+                manifold term are +inf (total −inf). This is exact, since φ_lat (a mean squared
+                error) and the weights are never negative; a search that only accepts a
+                candidate beating ``beat`` chooses the same one.
         """
         candidates = np.asarray(candidates, dtype=np.float64)
         n, m, _ = candidates.shape
-        objective = self.objective
-        phi = objective.phi_lat(objective.aae_layout.with_actions(self._aae_base, candidates))
-        self.n_rows += n * m
-        self.n_calls += 1
-        w = self.weights
         q_hat = np.asarray(q_hat, dtype=np.float64)
-        return objective_terms(
-            np.broadcast_to(q_hat[:, None] if q_hat.ndim == 1 else q_hat, (n, m)).copy(),
-            phi.reshape(n, m),
-            candidates,
-            self.previous[:, None, :],
-            w[:, 0:1],
-            w[:, 1:2],
-            w[:, 2:3],
-            objective.scales,
-        )
+        q_hat = np.broadcast_to(q_hat[:, None] if q_hat.ndim == 1 else q_hat, (n, m)).copy()
+        if beat is None:
+            keep = np.ones((n, m), dtype=bool)
+        else:
+            bound = self._terms(q_hat, np.zeros((n, m)), candidates).total
+            keep = bound > np.asarray(beat, dtype=np.float64)[:, None]
+        phi = np.full((n, m), np.inf)
+        if keep.all():
+            phi = self._phi(candidates).reshape(n, m)
+        elif keep.any():
+            episodes, _ = np.nonzero(keep)
+            phi[keep] = self._phi(candidates[keep][:, None, :], episodes)
+        self.n_rows += int(keep.sum())
+        self.n_calls += int(keep.any())
+        found = self._terms(q_hat, np.where(keep, phi, 0.0), candidates)
+        found.phi_lat[~keep] = np.inf
+        found.manifold[~keep] = np.inf
+        return found
+
+    def _phi(self, candidates: np.ndarray, episodes: np.ndarray | None = None) -> np.ndarray:
+        """φ_lat at candidates (n, m, d), or at (k, 1, d) candidates of ``episodes`` (k,)."""
+        base = self._aae_base if episodes is None else self._aae_base.take(episodes)
+        objective = self.objective
+        return objective.phi_lat(objective.aae_layout.with_actions(base, candidates))
 
     @property
     def has_lines(self) -> bool:

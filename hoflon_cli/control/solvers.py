@@ -411,7 +411,8 @@ class BatchedSolver:
         best cell (each cell's point nearest a_{k−1}) when that beats the current value. This is
         Powell's coordinate search made exact and global along each line, without a critic
         call: the values from the trees equal the critic's up to float32 rounding, and
-        :meth:`_line_searches` re-scores the ends with the critic itself.
+        :meth:`_line_searches` re-scores the ends with the critic itself. Only the cells that
+        could beat the current value with φ_lat = 0 go to the AAE.
 
         Returns:
             The ends, their estimated values and terms, and the cells scored per episode.
@@ -420,7 +421,7 @@ class BatchedSolver:
         for _ in range(self.config.line_rounds):
             for axis in range(self.dim):
                 candidates, estimate, valid = problem.critic_line(action, terms.q_hat, axis)
-                trial = problem.evaluate_in_cell(candidates, estimate)
+                trial = problem.evaluate_in_cell(candidates, estimate, beat=value)
                 spent += candidates.shape[1]
                 total = np.where(valid[None, :], trial.total, -np.inf)
                 action, value, terms = _keep_best(candidates, total, trial, action, value, terms)
