@@ -62,11 +62,11 @@ class NoManifold:
         return np.zeros(len(X))
 
 
-def _problem(spec, critic, n, seed, w=(1.0, 0.0, 0.0)):
+def _problem(spec, critic, n, seed, w=(1.0, 0.0, 0.0), manifold=NoManifold):
     """A step of n episodes with integrators whose held value is far from the unheld one."""
     rng = np.random.default_rng(seed)
     knots = critic_action_knots(critic, spec)
-    objective = Objective(spec, critic, NoManifold(spec), knots=knots, exact_lines=True)
+    objective = Objective(spec, critic, manifold(spec), knots=knots, exact_lines=True)
     unheld = rng.uniform(-0.4, 0.6, (n, len(spec.integrators)))
     held = unheld + np.where(unheld > 0.1, -0.5, 0.5)  # the step at 0.1 lies between them
     previous = rng.uniform(spec.action_low, spec.action_high, (n, spec.n_actions))
@@ -246,6 +246,40 @@ def test_cells_that_cannot_win_skip_the_aae_and_change_nothing():
         best = np.where(full.total.max(axis=1) > here.total, full.total.argmax(axis=1), -1)
         best_pruned = np.where(kept.any(axis=1), pruned.total.argmax(axis=1), -1)
         assert best.tolist() == best_pruned.tolist()
+
+
+def test_pruning_leaves_every_choice_of_the_solver_unchanged(monkeypatch):
+    from hoflon_cli.control.objective import StepProblem
+
+    spec = PAPER
+    critic = ToyCritic(spec, seed=10)
+    config = BatchedSolverConfig(
+        global_points=4,
+        line_steps=2,
+        cloud_points=2,
+        refine_rounds=1,
+        line_rounds=2,
+        line_from_previous=True,
+        polish_rounds=4,
+    )
+
+    def solve():
+        _, problem, knots = _problem(spec, critic, 8, 11, (1.0, 2.0, 0.3), SquareManifold)
+        solver = BatchedSolver(config, spec.action_low, spec.action_high, knots)
+        start = np.random.default_rng(12).uniform(spec.action_low, spec.action_high, (8, 4))
+        return solver.solve(problem, start), problem.n_rows
+
+    pruned, pruned_rows = solve()
+    original = StepProblem.evaluate_in_cell
+
+    def score_all(self, candidates, q_hat, beat=None, only=None):
+        return original(self, candidates, q_hat, only=only)
+
+    monkeypatch.setattr(StepProblem, "evaluate_in_cell", score_all)
+    full, full_rows = solve()
+    np.testing.assert_array_equal(pruned.actions, full.actions)
+    np.testing.assert_array_equal(pruned.terms.total, full.terms.total)
+    assert pruned_rows < full_rows
 
 
 def test_objectives_without_trees_have_no_lines():

@@ -608,9 +608,14 @@ def test_a_store_without_write_permission(args: tuple[str, ...], base_store: Pat
     [
         (("train-critic", "--plant", "poly", *SMALL), "hoflon_cli.learn.critic.train_critic"),
         (("train-aae", "--plant", "poly", *SMALL), "hoflon_cli.learn.aae.train_aae"),
+        (("train-iql", "--plant", "poly", *SMALL), "hoflon_cli.learn.iql.train_iql"),
         (
             ("control", "--plant", "poly", "--policy", "pi", "--episodes", "1", "--steps", "2"),
             "hoflon_cli.control.closed_loop.evaluate",
+        ),
+        (
+            ("generate-data", "--plant", "paper", "--runs", "2"),
+            "hoflon_cli.data.generate.generate_dataset",
         ),
     ],
 )

@@ -185,6 +185,17 @@ def test_unserializable_config_and_bad_arguments_are_one_line_errors(store: Arti
     assert not store.root.exists()  # nothing was written
 
 
+def test_the_writability_check_creates_nothing(tmp_path: Path) -> None:
+    fresh = ArtifactStore(tmp_path / "new" / "store")
+    fresh.check_writable("dataset", POLY)  # a new store under a writable folder: fine
+    assert not (tmp_path / "new").exists()
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(StoreError, match="is a file, not a directory"):
+        ArtifactStore(tmp_path / "file").check_writable("dataset", POLY)
+    with pytest.raises(StoreError, match="unknown artifact kind"):
+        fresh.check_writable("model", POLY)
+
+
 def test_payload_may_not_hold_symlinks_or_a_manifest(store: ArtifactStore, tmp_path: Path) -> None:
     outside = tmp_path / "outside.txt"
     outside.write_text("secret")

@@ -268,7 +268,7 @@ def control(
         store.tags("rollout", spec.id)  # a corrupt tags file fails now, not after the commit
     models = resolve_models(store, spec, policy, artifact=artifact, critic=critic, aae=aae, iql=iql)
     agent = _build_policy(spec, policy, models, control_config)
-    store.check_writable()  # before the episodes, not after them
+    store.check_writable("rollout", spec.id)  # before the episodes, not after them
     with progress_bar(f"{spec.short}: {policy} episodes", total=episodes) as advance:
         rollout = evaluate(
             spec,

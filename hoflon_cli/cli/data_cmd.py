@@ -187,7 +187,7 @@ def generate_data(
 
         check_tag_name(tag)
         store.tags("dataset", spec.id)  # a corrupt tags file fails now, not after the commit
-    store.check_writable()  # before the simulation, not after it
+    store.check_writable("dataset", spec.id)  # before the simulation, not after it
     with progress_bar(f"{spec.short}: generating", total=runs) as advance:
         generated = generate_dataset(
             spec, runs, seed, jobs=jobs, progress=advance, backend=backend, scheduler=scheduler

@@ -194,7 +194,7 @@ def shadow(
             f"{models.aae.id} has features {list(manifold.features)} unknown to {spec.id}"
         )
     n_rows = int(data.frame["run_id"].isin(chosen).sum())
-    store.check_writable()  # before the replay, not after it
+    store.check_writable("shadow", spec.id)  # before the replay, not after it
     with progress_bar(f"{spec.short}: shadow replay", total=n_rows) as advance:
         result = shadow_replay(
             data.frame,

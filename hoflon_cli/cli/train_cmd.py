@@ -72,7 +72,7 @@ def _train(
     config = load_config(config_cls, spec.short, section, path=config_path, profile=profile)
     store = open_store(ctx)
     data = load_dataset(store, dataset, spec)
-    store.check_writable()  # before the training, not after it
+    store.check_writable(kind, spec.id)  # before the training, not after it
     with progress_bar(f"{spec.short}: {kind}", total=total(config)) as advance:
 
         def report(i: int, **fields: Any) -> None:

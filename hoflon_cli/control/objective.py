@@ -485,7 +485,11 @@ class StepProblem:
         )
 
     def evaluate_in_cell(
-        self, candidates: np.ndarray, q_hat: np.ndarray, beat: np.ndarray | None = None
+        self,
+        candidates: np.ndarray,
+        q_hat: np.ndarray,
+        beat: np.ndarray | None = None,
+        only: np.ndarray | None = None,
     ) -> ObjectiveTerms:
         """Terms at candidates (n, m, n_act) whose critic values are already known.
 
@@ -501,16 +505,19 @@ class StepProblem:
                 manifold term are +inf (total −inf). This is exact, since φ_lat (a mean squared
                 error) and the weights are never negative; a search that only accepts a
                 candidate beating ``beat`` chooses the same one.
+            only: (m,) or (n, m) bool, the candidates to score; the others are treated as
+                pruned. None scores all.
         """
         candidates = np.asarray(candidates, dtype=np.float64)
         n, m, _ = candidates.shape
         q_hat = np.asarray(q_hat, dtype=np.float64)
         q_hat = np.broadcast_to(q_hat[:, None] if q_hat.ndim == 1 else q_hat, (n, m)).copy()
-        if beat is None:
-            keep = np.ones((n, m), dtype=bool)
-        else:
+        keep = np.ones((n, m), dtype=bool)
+        if only is not None:
+            keep &= np.broadcast_to(np.asarray(only, dtype=bool), (n, m))
+        if beat is not None:
             bound = self._terms(q_hat, np.zeros((n, m)), candidates).total
-            keep = bound > np.asarray(beat, dtype=np.float64)[:, None]
+            keep &= bound > np.asarray(beat, dtype=np.float64).reshape(n)[:, None]
         phi = np.full((n, m), np.inf)
         if keep.all():
             phi = self._phi(candidates).reshape(n, m)

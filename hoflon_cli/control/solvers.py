@@ -421,10 +421,11 @@ class BatchedSolver:
         for _ in range(self.config.line_rounds):
             for axis in range(self.dim):
                 candidates, estimate, valid = problem.critic_line(action, terms.q_hat, axis)
-                trial = problem.evaluate_in_cell(candidates, estimate, beat=value)
+                trial = problem.evaluate_in_cell(candidates, estimate, beat=value, only=valid)
                 spent += candidates.shape[1]
-                total = np.where(valid[None, :], trial.total, -np.inf)
-                action, value, terms = _keep_best(candidates, total, trial, action, value, terms)
+                action, value, terms = _keep_best(
+                    candidates, trial.total, trial, action, value, terms
+                )
         return action, value, terms, spent
 
     def _line_searches(
@@ -466,7 +467,8 @@ class BatchedSolver:
         """Optimise the smooth terms inside the winner's critic cell (the AAE only).
 
         Inside one cell (same bound flags) the critic is constant, so only φ_lat and the move
-        penalty change: a pattern search over the cell's inner box needs no critic call.
+        penalty change: a pattern search over the cell's inner box needs no critic call (and
+        candidates whose move penalty alone rules them out need no AAE row).
         """
         n, dim = action.shape
         lower, upper = self.warp.cell_box(action)
@@ -479,7 +481,7 @@ class BatchedSolver:
                 lower[:, None],
                 upper[:, None],
             )
-            trial = problem.evaluate_in_cell(candidates, terms.q_hat)
+            trial = problem.evaluate_in_cell(candidates, terms.q_hat, beat=value)
             spent += candidates.shape[1]
             total = trial.total
             moves, improves = self._best_moves(pattern, total, value)

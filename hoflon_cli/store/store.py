@@ -193,6 +193,13 @@ def _newest_mtime(path: Path) -> float:
     return newest
 
 
+def _nearest_existing(path: Path) -> Path:
+    """``path`` or its nearest existing parent."""
+    while not path.exists() and path != path.parent:
+        path = path.parent
+    return path
+
+
 def _make_writable(path: Path) -> None:
     for folder, _, filenames in os.walk(path):
         for name in filenames:
@@ -448,15 +455,27 @@ class ArtifactStore:
 
     # ------------------------------------------------------------------ writing
 
-    def check_writable(self) -> None:
-        """Fail now if a new artifact could not be written (before minutes of work, not after).
+    def check_writable(self, kind: str, plant: str) -> None:
+        """Fail now if a new ``kind`` artifact of ``plant`` could not be committed.
 
-        Creates the store if needed, then makes and removes a scratch directory in it.
+        Called before minutes of work, so that a read-only store fails first, not after it.
+        Creates nothing: every directory a commit writes into (the scratch area, the kind's
+        folder with its lock and counters) must exist and be writable, or else its nearest
+        existing parent must be.
 
         Raises:
-            StoreError: the store cannot be created or is not writable.
+            StoreError: the store path is a file, or the user may not write there.
         """
-        self._discard(self._make_temp_dir("probe"))
+        if self._root.exists() and not self._root.is_dir():
+            raise StoreError(f"store path {self.display_root} is a file, not a directory")
+        folder = self._kind_dir(canonical_plant(plant), check_kind(kind))
+        needed = [_nearest_existing(self._root / _TEMP_DIR), _nearest_existing(folder)]
+        if (folder / _LOCK_FILE).exists():  # opened for appending (the counters and tags are
+            needed.append(folder / _LOCK_FILE)  # replaced, which needs the folder only)
+        for path in needed:
+            mode = os.W_OK | (os.X_OK if path.is_dir() else 0)
+            if not os.access(path, mode):
+                raise StoreError(f"store {self.display_root} is not writable (permission denied)")
 
     def create(
         self,
