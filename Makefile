@@ -11,7 +11,7 @@ SMOKE_STORE ?= .smoke-store
 LINT_PATHS := hoflon_cli tests benchmarks examples
 
 .DEFAULT_GOAL := help
-.PHONY: help setup test lint format typecheck smoke reproduce reproduce-plant bench clean
+.PHONY: help setup test lint format typecheck smoke reproduce reproduce-plant bench robustness clean
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  %-10s %s\n", $$1, $$2}'
@@ -25,9 +25,10 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP)  ## create .venv: torch==2.13.0 (CPU), then hoflon with its dev and distributed extras
 
-lint: setup  ## ruff lint + format check
+lint: setup  ## ruff lint + format check + the architecture's import contracts (pyproject.toml)
 	$(VENV)/bin/ruff check $(LINT_PATHS)
 	$(VENV)/bin/ruff format --check $(LINT_PATHS)
+	$(VENV)/bin/lint-imports --no-cache
 
 format: setup  ## apply ruff's fixes and formatting
 	$(VENV)/bin/ruff check --fix $(LINT_PATHS)
@@ -71,6 +72,9 @@ reproduce-plant: setup
 
 bench: setup  ## run every benchmark in benchmarks/ (each prints JSON)
 	@set -e; for b in benchmarks/bench_*.py; do echo "== $$b" >&2; $(PY) $$b; done
+
+robustness: setup  ## every command against every bad input, through the console script (≈ 6 min)
+	$(PY) benchmarks/robustness_matrix.py --jobs 2
 
 clean:  ## remove the virtualenv, caches and the smoke store (never the artifact store)
 	rm -rf $(VENV) .pytest_cache .ruff_cache .mypy_cache $(SMOKE_STORE) build dist *.egg-info

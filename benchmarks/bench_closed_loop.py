@@ -1,6 +1,6 @@
 """Benchmark: wall time of 100 HOFLON evaluation episodes per plant (closed loop), as JSON.
 
-Runs :func:`hoflon_cli.control.closed_loop.evaluate` with the shipped ``[control]`` settings (or
+Runs :func:`hoflon_cli.evaluate.closed_loop.evaluate` with the shipped ``[control]`` settings (or
 ``--config``) on the evaluation seed streams, exactly as ``hoflon control --policy hoflon``
 does, and reports the wall time, the reward, the solve time per step and the load average.
 ``--compare-portfolio N`` also runs the authors' portfolio on the first N of the same episodes
@@ -54,20 +54,21 @@ def _summary(rollout: Any, wall: float) -> dict[str, Any]:
 
 def run(plant: str, config: Any, critic: Any, aae: Any, episodes: int, jobs: int) -> dict:
     """Time ``episodes`` HOFLON evaluation episodes (seed 0) with ``config``."""
-    from hoflon_cli.control.closed_loop import evaluate
     from hoflon_cli.control.controller import HoflonController
-    from hoflon_cli.plants.registry import get_plant_spec
+    from hoflon_cli.evaluate.closed_loop import evaluate
+    from hoflon_cli.plants import get_plant
 
-    spec = get_plant_spec(plant)
-    controller = HoflonController(spec, critic, aae, config)
+    definition = get_plant(plant)
+    controller = HoflonController(definition, critic, aae, config)
     started = time.perf_counter()
-    rollout = evaluate(spec, controller, episodes, 0, jobs=jobs)
+    rollout = evaluate(definition, controller, episodes, 0, jobs=jobs)
     return _summary(rollout, time.perf_counter() - started)
 
 
 def main() -> None:
     from hoflon_cli.config import load_config
     from hoflon_cli.control.config import ControlConfig
+    from hoflon_cli.plants import get_plant
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--plant", choices=["poly", "paper"], action="append")
@@ -87,7 +88,7 @@ def main() -> None:
         models = args.models if len(args.plant or []) == 1 else None
         _, critic, aae, source = _models(plant, models, args.small, args.n_runs)
         config = load_config(
-            ControlConfig, plant, "control", path=args.config, profile=args.profile
+            ControlConfig, get_plant(plant), "control", path=args.config, profile=args.profile
         )
         result: dict[str, Any] = {
             "plant": plant,

@@ -16,13 +16,13 @@ import numpy as np
 import pandas as pd
 
 from hoflon_cli.data.generate import generate_dataset
-from hoflon_cli.plants import get_plant_spec
+from hoflon_cli.plants import get_plant
 
 __all__ = ["main"]
 
 
 def _stats(frame: pd.DataFrame, plant: str) -> dict:
-    spec = get_plant_spec(plant)
+    spec = get_plant(plant).spec
     groups = frame.groupby("run_id")
     cum = groups["reward"].sum()
     rmse = groups[list(spec.errors)].apply(lambda g: np.sqrt((g**2).mean()))

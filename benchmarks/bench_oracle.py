@@ -42,14 +42,15 @@ def _percentiles(values: np.ndarray) -> dict[str, float]:
 def run(plant: str, episodes: int, seed: int, **overrides: Any) -> dict[str, Any]:
     """Evaluate the oracle on ``episodes`` evaluation episodes; timing and reward summary."""
     from hoflon_cli.config import config_to_dict, load_config
-    from hoflon_cli.control.closed_loop import evaluate
     from hoflon_cli.control.oracle import OracleConfig, OracleController
-    from hoflon_cli.plants.registry import get_plant_spec
+    from hoflon_cli.evaluate.closed_loop import evaluate
+    from hoflon_cli.plants import get_plant
 
-    spec = get_plant_spec(plant)
-    config = dataclasses.replace(load_config(OracleConfig, spec.short, "oracle"), **overrides)
+    definition = get_plant(plant)
+    spec = definition.spec
+    config = dataclasses.replace(load_config(OracleConfig, definition, "oracle"), **overrides)
     started = time.perf_counter()
-    rollout = evaluate(spec, OracleController(spec, config), episodes, seed)
+    rollout = evaluate(definition, OracleController(definition, config), episodes, seed)
     wall = time.perf_counter() - started
     frame = rollout.frame
     per_step = frame.groupby("step").agg(

@@ -42,25 +42,27 @@ def _models(plant: str, models: Path | None, small: bool, n_runs: int) -> tuple[
     from hoflon_cli.data.generate import generate_dataset
     from hoflon_cli.learn.aae import AAEConfig, AdversarialAutoencoder, train_aae
     from hoflon_cli.learn.critic import CriticConfig, QCritic, train_critic
-    from hoflon_cli.plants.registry import get_plant_spec
+    from hoflon_cli.plants import get_plant
 
-    spec = get_plant_spec(plant)
+    definition = get_plant(plant)
+    spec = definition.spec
     if models is not None:
         frame = pd.read_parquet(models / "data.parquet")
         critic = QCritic.load(models / "critic", plant=spec)
         aae = AdversarialAutoencoder.load(models / "aae", plant=spec)
         return frame, critic, aae, f"loaded from {models}"
-    frame = generate_dataset(plant, n_runs, seed=0).frame
+    frame = generate_dataset(definition, n_runs, seed=0).frame
     profile = "small" if small else None
     critic, _ = train_critic(
-        frame, spec, load_config(CriticConfig, plant, "critic", profile=profile)
+        frame, spec, load_config(CriticConfig, definition, "critic", profile=profile)
     )
-    aae, _ = train_aae(frame, spec, load_config(AAEConfig, plant, "aae", profile=profile))
+    aae, _ = train_aae(frame, spec, load_config(AAEConfig, definition, "aae", profile=profile))
     return frame, critic, aae, "small profile" if small else "package defaults"
 
 
-def _states(frame: Any, spec: Any, n_states: int, initial: np.ndarray, seed: int) -> dict:
+def _states(frame: Any, plant: Any, n_states: int, initial: np.ndarray, seed: int) -> dict:
     """Recorded states: row k's observation/errors/integrators, row k−1's integrators/action."""
+    spec = plant.spec
     rng = np.random.default_rng(seed)
     index = np.sort(rng.choice(len(frame), size=n_states, replace=False))
     steps = frame["step"].to_numpy()[index]
@@ -74,16 +76,13 @@ def _states(frame: Any, spec: Any, n_states: int, initial: np.ndarray, seed: int
     # row k's integrators are the unheld ones only where the logged action is inside the box
     observations = cols(spec.observation_names, index)
     errors = cols(spec.errors, index)
-    from hoflon_cli.policies import make_loop_features
-
-    features = make_loop_features(spec, n_states)
-    features.integral = held * features.dataset_divisor
-    features.advance(errors)
+    features = plant.loop_features(n_states)
+    features.set_integrators(held)
     return {
         "observations": observations,
         "errors": errors,
-        "advanced": features.integrators,
-        "held": held,
+        "advanced": features.preview(errors),  # I_k with nothing held, as the controller sees it
+        "held": held if plant.loops.hold != "never" else None,
         "previous": np.where(first[:, None], initial, cols(spec.action_names, prev)),
     }
 
@@ -109,24 +108,18 @@ def bench(
     save: Path | None = None,
 ) -> dict:
     """Latency and objective of both solvers on ``n_states`` recorded states."""
-    from hoflon_cli.control.controller import initial_action, objective_scales
-    from hoflon_cli.control.objective import Objective, critic_action_knots
+    from hoflon_cli.control.decision import DecisionMaker
+    from hoflon_cli.control.objective import critic_action_knots
     from hoflon_cli.control.solvers import BatchedSolver, PortfolioSolver
-    from hoflon_cli.plants.registry import get_plant_spec
+    from hoflon_cli.plants import get_plant
 
-    spec = get_plant_spec(plant)
-    scales = objective_scales(critic, aae, config)
+    definition = get_plant(plant)
+    spec = definition.spec
+    # the controller's own objective (scales, critic knots, exact lines) and warm start
+    decision = DecisionMaker(definition, critic, aae, config)
+    scales, objective = decision.scales, decision.objective
     knots = critic_action_knots(critic, spec)
-    objective = Objective(
-        spec,
-        critic,
-        aae,
-        phi_space=config.phi_space,
-        scales=scales,
-        knots=knots,
-        exact_lines=config.exact_lines,
-    )
-    states = _states(frame, spec, n_states, initial_action(spec, config), seed=1)
+    states = _states(frame, definition, n_states, decision.initial, seed=1)
     t = config.transient
     weights = np.tile([t.w_q, t.w_ae, t.w_du], (n_states, 1))
     warp = knots if config.batched.warp == "critic" else None
@@ -140,7 +133,7 @@ def bench(
             states["advanced"][rows],
             states["previous"][rows],
             weights[rows],
-            states["held"][rows],
+            None if states["held"] is None else states["held"][rows],
         )
 
     booster = getattr(critic, "booster_", None)
@@ -263,10 +256,11 @@ def main() -> None:
         models = args.models if args.models is None or len(args.plant or []) == 1 else None
         frame, critic, aae, source = _models(plant, models, args.small, args.n_runs)
         from hoflon_cli.config import package_defaults
+        from hoflon_cli.plants import get_plant
 
         if "control" in package_defaults(plant) or args.config is not None:
             config = load_config(
-                ControlConfig, plant, "control", path=args.config, profile=args.profile
+                ControlConfig, get_plant(plant), "control", path=args.config, profile=args.profile
             )
             settings = [(args.profile or "config", config)]
             if args.authors:

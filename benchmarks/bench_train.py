@@ -22,13 +22,13 @@ __all__ = ["main"]
 def _imports() -> tuple[Any, Any]:
     try:
         from hoflon_cli.data.generate import generate_dataset
-        from hoflon_cli.plants.registry import get_plant_spec
+        from hoflon_cli.plants.registry import get_plant
     except ImportError as err:
         sys.exit(
             f"bench_train needs the dataset generator and plant registry ({err}); "
             "hoflon_cli.data.generate / hoflon_cli.plants.registry are not available yet"
         )
-    return generate_dataset, get_plant_spec
+    return generate_dataset, get_plant
 
 
 def main(argv: list[str] | None = None) -> dict[str, Any]:
@@ -41,15 +41,16 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--jobs", type=int, default=1, help="dataset generation workers")
     args = parser.parse_args(argv)
 
-    generate_dataset, get_plant_spec = _imports()
+    generate_dataset, get_plant = _imports()
     from hoflon_cli.config import load_config
     from hoflon_cli.learn.aae import AAEConfig, train_aae
     from hoflon_cli.learn.critic import CriticConfig, train_critic
     from hoflon_cli.learn.iql import IQLConfig, train_iql
 
-    spec = get_plant_spec(args.plant)
+    plant = get_plant(args.plant)
+    spec = plant.spec
     started = time.perf_counter()
-    frame = generate_dataset(spec.short, args.n_runs, args.seed, jobs=args.jobs).frame
+    frame = generate_dataset(plant, args.n_runs, args.seed, jobs=args.jobs).frame
     result: dict[str, Any] = {
         "plant": spec.id,
         "n_runs": args.n_runs,
@@ -70,7 +71,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         if name not in jobs:
             sys.exit(f"unknown model '{name}' (known: {', '.join(jobs)})")
         cls, train, headline = jobs[name]
-        config = load_config(cls, spec.short, name, profile=args.profile)
+        config = load_config(cls, plant, name, profile=args.profile)
         started = time.perf_counter()
         _, metrics = train(frame, spec, config, args.seed)
         result[name] = {"seconds": time.perf_counter() - started, **headline(metrics)}

@@ -2,29 +2,34 @@
 
 Every case runs ``python -m hoflon_cli.cli.main --store S <command> ...`` in a subprocess, on a
 fresh copy of a small prepared store (poly: a tagged dataset, critic, AAE, IQL, two rollouts and
-a report; paper: a dataset and a critic). The bad inputs: missing, extra or renamed columns,
-wrong dtypes, NaN and inf, empty or truncated Parquet, non-contiguous steps and duplicated runs,
-the other plant's dataset or artifact, unknown versions and tags, tampered artifact files,
-manifests of a newer schema or naming a path outside the artifact, pickles in place of torch
-weights, bad options and config files, a store without write permission (run as uid 65534), a
-write that fails half-way (RLIMIT_FSIZE: the file system refuses to grow a file past 2 KiB), and
-the process killed (SIGKILL) or interrupted (SIGINT) while it writes.
+a report; paper: a dataset and a critic, and with ``--base`` whatever else the base store holds).
+The bad inputs: missing, extra or renamed columns, wrong dtypes, NaN and inf, empty or truncated
+Parquet, non-contiguous steps and duplicated runs, the other plant's dataset or artifact, unknown
+versions and tags, tampered artifact files, manifests of a newer schema or naming a path outside
+the artifact, pickles in place of torch weights, bad options and config files, a store without
+write permission (run as uid 65534 when root), a write that fails half-way (RLIMIT_FSIZE: the
+file system refuses to grow a file past 2 KiB), and the process killed (SIGKILL) or interrupted
+(SIGINT) while it writes.
 
 A case is handled cleanly when all of these hold:
 
 - the exit code is non-zero (SIGKILL cases: the process died of the signal);
 - stderr is exactly one non-empty line and it names the problem (a case-specific phrase);
 - no ``Traceback`` and no ``internal error`` anywhere in stdout or stderr;
-- the store is unchanged: ``store list --json`` prints the same listing and every file has the
-  same bytes (lock files and the leftovers of a killed writer under ``.tmp/`` aside);
-- once the case's deliberate damage is undone, ``store verify`` passes.
+- the store is unchanged: the listing ``store list --json`` prints (computed here with the same
+  function) is the same and every file has the same bytes (lock files and the leftovers of a
+  killed writer under ``.tmp/`` aside);
+- once the case's deliberate damage is undone, ``store verify`` passes (the same check, here).
 
 Usage::
 
-    .venv/bin/python benchmarks/robustness_matrix.py [--only train-critic,control] [--verbose]
+    .venv/bin/python benchmarks/robustness_matrix.py [--fast] [--jobs 2] [--only train-critic,control]
+        [--match tampered] [--base STORE] [--list] [--verbose]
 
-Prints one JSON object: per command the number of cases tried and handled cleanly and the
-names of the others (with what went wrong), then the totals and the wall time.
+``--fast`` runs :data:`FAST_CASES`, a representative handful per command (tests/cli/
+test_robustness_matrix.py runs them on the test suite's toy store). Prints one JSON object: per
+command the number of cases tried and handled cleanly and the names of the others (with what
+went wrong), then the totals and the wall time; exits 1 when a case was not handled cleanly.
 """
 
 from __future__ import annotations
@@ -42,11 +47,23 @@ import sys
 import tempfile
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-__all__ = ["Case", "build_cases", "main"]
+__all__ = [
+    "Case",
+    "FAST_CASES",
+    "Matrix",
+    "Outcome",
+    "build_cases",
+    "main",
+    "open_matrix",
+    "run_cases",
+    "select",
+    "summarize",
+]
 
 POLY = "polymerization-cstr"
 PAPER = "paper-machine"
@@ -120,12 +137,15 @@ class Outcome:
 # ------------------------------------------------------------------------------ subprocesses
 
 
-def _env() -> dict[str, str]:
+def _env(mpl_dir: Path | None = None) -> dict[str, str]:
+    """The environment of every ``hoflon`` the matrix runs (``mpl_dir``: matplotlib's cache)."""
     env = dict(os.environ)
     env.pop("HOFLON_DEBUG", None)
     env.pop("HOFLON_STORE", None)
     env["PYTHONWARNINGS"] = "ignore::DeprecationWarning"
     env["COLUMNS"] = "200"
+    if mpl_dir is not None:
+        env["MPLCONFIGDIR"] = str(mpl_dir)
     return env
 
 
@@ -136,16 +156,16 @@ def hoflon(store: str, *args: str, **popen: Any) -> subprocess.CompletedProcess[
         cmd,
         capture_output=True,
         text=True,
-        env=popen.pop("env", _env()),
+        env=popen.pop("env", None) or _env(),
         timeout=COMMAND_TIMEOUT_SECONDS,
         **popen,
     )
 
 
-def _checked(store: Path, *args: str) -> dict[str, Any]:
-    out = hoflon(str(store), "--json", *args)
+def _checked(store: Path, env: dict[str, str], *args: str) -> dict[str, Any]:
+    out = hoflon(str(store), "--json", *args, env=env)
     if out.returncode != 0:
-        raise SystemExit(f"preparing the store failed: hoflon {' '.join(args)}\n{out.stderr}")
+        raise RuntimeError(f"preparing the store failed: hoflon {' '.join(args)}\n{out.stderr}")
     return json.loads(out.stdout)
 
 
@@ -163,26 +183,57 @@ def _fsize_limit() -> None:  # runs in the child between fork and exec
 # ------------------------------------------------------------------------------ the store
 
 
-def prepare(root: Path) -> tuple[Path, Path]:
-    """Build the prepared store and input files under ``root``; returns (store, inputs)."""
+SMALL = ("--profile", "small")
+BASE_COMMANDS: list[tuple[str, ...]] = [
+    ("generate-data", "--plant", "poly", "--runs", "4", "--seed", "0", "--tag", "baseline"),
+    ("train-critic", "--plant", "poly", *SMALL),
+    ("train-aae", "--plant", "poly", *SMALL),
+    ("train-iql", "--plant", "poly", *SMALL),
+    ("generate-data", "--plant", "paper", "--runs", "3", "--seed", "0"),
+    ("train-critic", "--plant", "paper", *SMALL),
+]
+"""What a prepared store holds before its rollouts: poly's tagged dataset and three models,
+paper's dataset and critic. A ``base`` store given to :func:`prepare` must hold at least these
+(the conftest toy store does)."""
+BASE_ARTIFACTS = {POLY: ("dataset", "critic", "aae", "iql"), PAPER: ("dataset", "critic")}
+"""The v1 artifacts :data:`BASE_COMMANDS` make (and a ``base`` store must hold)."""
+ROLLOUT_COMMANDS: list[tuple[str, ...]] = [
+    ("control", "--plant", "poly", "--policy", "pi", "--episodes", "1", "--steps", "4", *SMALL),
+    ("control", "--plant", "poly", "--policy", "hoflon", "--episodes", "1", "--steps", "4", *SMALL),
+    ("report", "--plant", "poly"),
+]
+"""Added to every prepared store: poly rollouts v1 (PI) and v2 (HOFLON), and report v1."""
+
+
+def prepare(root: Path, env: dict[str, str], base: Path | None = None) -> tuple[Path, Path]:
+    """Build the prepared store and input files under ``root``; returns (store, inputs).
+
+    Without ``base`` the store is built from nothing (:data:`BASE_COMMANDS`); with it, ``base``
+    is copied (it is not changed). Either way :data:`ROLLOUT_COMMANDS` then add the rollouts and
+    the report.
+    """
     import pandas as pd
 
     store, inputs = root / "base-store", root / "inputs"
     inputs.mkdir(parents=True)
-    small = ("--profile", "small")
-    _checked(
-        store, "generate-data", "--plant", "poly", "--runs", "4", "--seed", "0", "--tag", "baseline"
-    )
-    for command in ("train-critic", "train-aae", "train-iql"):
-        _checked(store, command, "--plant", "poly", *small)
-    for policy in ("pi", "hoflon"):
-        _checked(
-            store, "control", "--plant", "poly", "--policy", policy, "--episodes", "1",
-            "--steps", "4", *small,
-        )  # fmt: skip
-    _checked(store, "report", "--plant", "poly")
-    _checked(store, "generate-data", "--plant", "paper", "--runs", "3", "--seed", "0")
-    _checked(store, "train-critic", "--plant", "paper", *small)
+    if base is not None:
+        shutil.copytree(base, store, symlinks=True)
+        missing = [
+            f"{plant}/{kind}/v1"
+            for plant, kinds in BASE_ARTIFACTS.items()
+            for kind in kinds
+            if not slot(store, plant, kind).is_dir()
+        ]
+        tags = store / POLY / "dataset" / "tags.json"
+        if not tags.is_file() or json.loads(tags.read_text()).get("baseline") != 1:
+            missing.append(f"the tag 'baseline' of {POLY}/dataset/v1")
+        if missing:
+            raise RuntimeError(f"the base store {base} lacks {missing}")
+    else:
+        for args in BASE_COMMANDS:
+            _checked(store, env, *args)
+    for args in ROLLOUT_COMMANDS:
+        _checked(store, env, *args)
     shutil.copy(slot(store, POLY, "dataset") / "data.parquet", inputs / "good.parquet")
     shutil.copy(slot(store, PAPER, "dataset") / "data.parquet", inputs / "paper.parquet")
     os.chmod(inputs / "good.parquet", 0o644)
@@ -674,6 +725,11 @@ def _control_cases() -> list[Case]:
         Case("control", "config: invalid TOML", [*hoflon_args, "--config", "{inputs}/invalid.toml"], "invalid TOML"),
     ]  # fmt: skip
     cases += _write_modes("control", hoflon_args)
+    # the same commit, after seconds of PI episodes instead of HOFLON's (the fast subset's kill)
+    pi_args = [*base, "--policy", "pi"]
+    cases.append(
+        Case("control", "killed (SIGKILL) while writing a PI rollout", pi_args, mode="kill")
+    )
     return cases
 
 
@@ -763,6 +819,74 @@ def build_cases() -> list[Case]:
     ]
 
 
+FAST_CASES: frozenset[tuple[str, str]] = frozenset(
+    (command, name)
+    for command, names in {
+        "simulate": ["unknown option", "action out of bounds", "--out write fails half-way"],
+        "generate-data": [
+            "runs not a number",
+            "corrupt tags file",
+            "store without write permission",
+            "write fails half-way (file size limit)",
+            "killed (SIGKILL) while writing",
+        ],
+        "train-critic": [
+            "NaN value",
+            "unknown dataset version",
+            "tampered dataset (hash mismatch)",
+            "config: unknown key",
+            "store without write permission",
+            "killed (SIGKILL) while writing",
+        ],
+        "train-aae": [
+            "truncated Parquet",
+            "other plant's dataset artifact",
+            "manifest naming a path outside",
+            "seed not a number",
+            "store without write permission",
+            "killed (SIGKILL) while writing",
+        ],
+        "train-iql": [
+            "duplicated run",
+            "artifact of another kind",
+            "payload replaced by a symlink",
+            "unknown profile",
+            "store without write permission",
+            "killed (SIGKILL) while writing",
+        ],
+        "control": [
+            "other plant's critic",
+            "tampered AAE weights",
+            "zero episodes",
+            "config: wrong type",
+            "store without write permission",
+            "killed (SIGKILL) while writing a PI rollout",
+        ],
+        "report": [
+            "dataset given as a rollout",
+            "tampered rollout",
+            "unknown option",
+            "store without write permission",
+            "killed (SIGKILL) while writing",
+        ],
+        "store": [
+            "show: unknown version",
+            "verify: tampered file",
+            "tag: tampered artifact",
+            "rm: a parent without --force",
+            "gc: negative age",
+            "tag: store without write permission",
+        ],
+    }.items()
+    for name in names
+)
+"""``--fast``: per command (where it applies) a bad dataset file, a bad reference, a tampered
+artifact, a bad option, a read-only store and a SIGKILL mid-write, plus a few writes that fail
+half-way. SIGINT cases are left to the full matrix: CPython drops a KeyboardInterrupt
+raised inside a weakref callback ("Exception ignored in ..."), so an interrupt that lands there is
+lost, the command commits and exits 0, and such a case fails now and then."""
+
+
 # ------------------------------------------------------------------------------ running a case
 
 
@@ -791,9 +915,28 @@ def snapshot(store: Path) -> dict[str, str]:
 
 
 def listing(store: Path) -> Any:
-    """``store list --json``, or the error it printed."""
-    out = hoflon(str(store), "--json", "store", "list")
-    return json.loads(out.stdout) if out.returncode == 0 else {"error": out.stderr.strip()}
+    """What ``store list --json`` prints (the same function, run here), or the error it raises."""
+    from hoflon_cli.errors import HoflonError
+    from hoflon_cli.jobs.inventory import listing as listing_rows
+    from hoflon_cli.store import ArtifactStore
+
+    try:
+        return listing_rows(ArtifactStore(store, create=False), None, None)
+    except HoflonError as err:
+        return {"error": str(err)}
+
+
+def verify_problems(store: Path) -> list[str]:
+    """The artifacts ``store verify`` fails (the same check, run here), with their problems."""
+    from hoflon_cli.errors import HoflonError
+    from hoflon_cli.store import ArtifactStore
+
+    try:
+        return [
+            f"{r.id}: {r.problem}" for r in ArtifactStore(store, create=False).verify() if not r.ok
+        ]
+    except HoflonError as err:
+        return [str(err)]
 
 
 def _fill(text: str, env: Env) -> str:
@@ -856,26 +999,73 @@ SIGNAL_ATTEMPTS = 5
 """Kill/interrupt cases are retried (on a fresh copy) until the signal lands mid-write."""
 
 
-def run_case(case: Case, prepared: Path, inputs: Path, scratch: Path) -> Outcome:
+@dataclass
+class Matrix:
+    """A prepared matrix: the store every case copies, the shared inputs, the environment."""
+
+    scratch: Path
+    prepared: Path
+    inputs: Path
+    env: dict[str, str]
+    readonly: bool
+    """Whether readonly cases can run (root, to run the command as uid 65534, and setpriv)."""
+
+
+def readonly_supported() -> bool:
+    """Whether readonly cases can run: as a normal user, or as root with setpriv.
+
+    Root ignores permission bits, so root runs the command as uid 65534 through setpriv.
+    """
+    return os.geteuid() != 0 or shutil.which(_AS_NOBODY[0]) is not None
+
+
+@contextlib.contextmanager
+def open_matrix(base: Path | None = None) -> Any:
+    """A scratch directory with a prepared store (:func:`prepare`), removed on leaving."""
+    scratch = Path(tempfile.mkdtemp(prefix="hoflon-robustness-"))
+    os.chmod(scratch, 0o755)
+    try:
+        mpl = scratch / "mpl"
+        mpl.mkdir()
+        env = _env(mpl)
+        prepared, inputs = prepare(scratch, env, base)
+        # uid 65534 (readonly cases) must be able to use matplotlib's cache too
+        for path in [mpl, *mpl.rglob("*")]:
+            os.chmod(path, 0o777 if path.is_dir() else 0o666)
+        yield Matrix(scratch, prepared, inputs, env, readonly_supported())
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
+def run_case(case: Case, matrix: Matrix) -> Outcome:
     """Run one case (kill/interrupt: until the signal lands mid-write) and judge it."""
-    outcome = _run_once(case, prepared, inputs, scratch)
+    outcome = _run_once(case, matrix)
     attempts = 1
     while case.mode in ("kill", "interrupt") and attempts < SIGNAL_ATTEMPTS:
         if "could not catch the command while it was writing" not in outcome.problems:
             break
-        outcome = _run_once(case, prepared, inputs, scratch)
+        outcome = _run_once(case, matrix)
         attempts += 1
     if attempts > 1:
         outcome.note += f" (attempt {attempts})"
     return outcome
 
 
-def _run_once(case: Case, prepared: Path, inputs: Path, scratch: Path) -> Outcome:
+def _run_once(case: Case, matrix: Matrix) -> Outcome:
     """Run one case on a fresh copy of the prepared store and judge it."""
-    work = Path(tempfile.mkdtemp(prefix="case-", dir=scratch))
+    work = Path(tempfile.mkdtemp(prefix="case-", dir=matrix.scratch))
     os.chmod(work, 0o755)
-    env = Env(store=work / "store", work=work, inputs=inputs)
-    shutil.copytree(prepared, env.store, symlinks=True)
+    env = Env(store=work / "store", work=work, inputs=matrix.inputs)
+    shutil.copytree(matrix.prepared, env.store, symlinks=True)
+    try:
+        return _judge(case, env, matrix)
+    except Exception as err:  # noqa: BLE001 - a broken case is reported, not the end of the run
+        return Outcome(case=case, clean=False, problems=[f"the case itself failed: {err!r}"])
+    finally:
+        shutil.rmtree(work, ignore_errors=True)
+
+
+def _judge(case: Case, env: Env, matrix: Matrix) -> Outcome:
     undo = case.setup(env) if case.setup else None
     store_arg = _fill(case.store_arg, env) if case.store_arg else str(env.store)
     args = [_fill(a, env) for a in case.args]
@@ -884,14 +1074,13 @@ def _run_once(case: Case, prepared: Path, inputs: Path, scratch: Path) -> Outcom
     problems: list[str] = []
     note = ""
     started = time.perf_counter()
-    process_env = _env()
     undo_readonly = None
     if case.mode == "readonly":
         undo_readonly = _readonly(env.store)
     try:
         if case.mode in ("kill", "interrupt"):
             sig = signal.SIGKILL if case.mode == "kill" else signal.SIGINT
-            done, landed = _run_signalled(cmd, env.store, sig, process_env)
+            done, landed = _run_signalled(cmd, env.store, sig, matrix.env)
             note = "signal sent during the write" if landed else "the write never started"
             if not landed:
                 problems.append("could not catch the command while it was writing")
@@ -900,14 +1089,14 @@ def _run_once(case: Case, prepared: Path, inputs: Path, scratch: Path) -> Outcom
             if case.mode == "readonly" and os.geteuid() == 0:
                 # root ignores permission bits; setpriv execs the same command line as 'nobody'
                 cmd = [*_AS_NOBODY, *cmd]
-                popen = {"cwd": str(work)}
+                popen = {"cwd": str(env.work)}
             elif case.mode == "fsize":
                 popen = {"preexec_fn": _fsize_limit}
             done = subprocess.run(
                 cmd,
                 capture_output=True,
                 text=True,
-                env=process_env,
+                env=matrix.env,
                 timeout=COMMAND_TIMEOUT_SECONDS,
                 **popen,
             )
@@ -942,10 +1131,9 @@ def _run_once(case: Case, prepared: Path, inputs: Path, scratch: Path) -> Outcom
             undo()
     except AssertionError as err:
         problems.append(str(err))
-    verify = hoflon(str(env.store), "store", "verify")
-    if verify.returncode != 0:
-        problems.append("store verify fails afterwards")
-    shutil.rmtree(work, ignore_errors=True)
+    failed = verify_problems(env.store)
+    if failed:
+        problems.append(f"store verify fails afterwards: {'; '.join(failed)}")
     return Outcome(
         case=case,
         clean=not problems,
@@ -957,68 +1145,131 @@ def _run_once(case: Case, prepared: Path, inputs: Path, scratch: Path) -> Outcom
     )
 
 
-def main() -> None:
-    """Run the matrix and print the JSON summary."""
+def run_cases(
+    cases: list[Case],
+    matrix: Matrix,
+    jobs: int = 1,
+    on_outcome: Callable[[Outcome], None] | None = None,
+) -> list[Outcome]:
+    """Run ``cases`` (``jobs`` at a time, each on its own store copy); outcomes in case order."""
+    if jobs <= 1:
+        outcomes = []
+        for case in cases:
+            outcomes.append(run_case(case, matrix))
+            if on_outcome is not None:
+                on_outcome(outcomes[-1])
+        return outcomes
+    with ThreadPoolExecutor(max_workers=jobs) as pool:
+        futures = [pool.submit(run_case, case, matrix) for case in cases]
+        for future in as_completed(futures):
+            if on_outcome is not None:
+                on_outcome(future.result())
+        return [future.result() for future in futures]
+
+
+def select(
+    cases: list[Case],
+    *,
+    only: set[str] | None = None,
+    match: str = "",
+    fast: bool = False,
+    readonly: bool = True,
+) -> list[Case]:
+    """The cases to run: by command, by name, the fast subset, readonly ones or not."""
+    chosen = [
+        c
+        for c in cases
+        if (not only or c.command in only)
+        and match.lower() in c.name.lower()
+        and (not fast or (c.command, c.name) in FAST_CASES)
+        and (readonly or c.mode != "readonly")
+    ]
+    return chosen
+
+
+def summarize(outcomes: list[Outcome], seconds: float) -> dict[str, Any]:
+    """Per command the cases tried and handled cleanly and the others; totals; wall time."""
+    commands: dict[str, dict[str, Any]] = {}
+    for outcome in outcomes:
+        row = commands.setdefault(outcome.case.command, {"tried": 0, "clean": 0, "not_clean": []})
+        row["tried"] += 1
+        row["clean"] += int(outcome.clean)
+        if not outcome.clean:
+            row["not_clean"].append(
+                {"case": outcome.case.name, "problems": outcome.problems, "stderr": outcome.stderr}
+            )
+    return {
+        "commands": commands,
+        "tried": sum(row["tried"] for row in commands.values()),
+        "clean": sum(row["clean"] for row in commands.values()),
+        "seconds": round(seconds, 1),
+    }
+
+
+def describe(outcome: Outcome) -> str:
+    """One line per case: ok/FAIL, command, name, exit code, time, message, problems."""
+    mark = "ok  " if outcome.clean else "FAIL"
+    return (
+        f"{mark} {outcome.case.command:13s} {outcome.case.name:45s} rc={outcome.returncode} "
+        f"{outcome.seconds:5.1f}s {outcome.note} | {outcome.stderr[:160]}"
+        + ("" if outcome.clean else f"  <- {outcome.problems}")
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the matrix and print the JSON summary; exit status 1 when a case is not clean."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument(
         "--only", default="", help="Comma-separated commands to run (default: all)."
     )
     parser.add_argument("--match", default="", help="Only cases whose name contains this text.")
     parser.add_argument(
+        "--fast",
+        action="store_true",
+        help="Only the representative subset (FAST_CASES: a handful per command).",
+    )
+    parser.add_argument(
+        "--jobs", type=int, default=1, help="Cases run at the same time (default: 1)."
+    )
+    parser.add_argument(
+        "--base",
+        type=Path,
+        default=None,
+        help="Copy this store (it needs BASE_COMMANDS' artifacts) instead of building one.",
+    )
+    parser.add_argument("--list", action="store_true", help="Print the selected cases and stop.")
+    parser.add_argument(
         "--verbose", action="store_true", help="Print every case's message to stderr."
     )
-    options = parser.parse_args()
-    if os.geteuid() != 0:
-        print("note: not root; readonly cases run as the current user", file=sys.stderr)
-    started = time.perf_counter()
-    scratch = Path(tempfile.mkdtemp(prefix="hoflon-robustness-"))
-    os.chmod(scratch, 0o755)
-    try:
-        os.environ["MPLCONFIGDIR"] = str(scratch / "mpl")
-        (scratch / "mpl").mkdir()
-        prepared, inputs = prepare(scratch)
-        # uid 65534 (readonly cases) must be able to use matplotlib's cache too
-        for path in [scratch / "mpl", *(scratch / "mpl").rglob("*")]:
-            os.chmod(path, 0o777 if path.is_dir() else 0o666)
-        only = {c for c in options.only.split(",") if c}
-        cases = [
-            c
-            for c in build_cases()
-            if (not only or c.command in only) and options.match.lower() in c.name.lower()
-        ]
-        if os.geteuid() != 0:
-            cases = [c for c in cases if c.mode != "readonly"]
-        commands: dict[str, dict[str, Any]] = {}
+    options = parser.parse_args(argv)
+    if options.jobs < 1:
+        parser.error("--jobs must be at least 1")
+    readonly = readonly_supported()
+    cases = select(
+        build_cases(),
+        only={c for c in options.only.split(",") if c},
+        match=options.match,
+        fast=options.fast,
+        readonly=readonly,
+    )
+    if options.list:
         for case in cases:
-            outcome = run_case(case, prepared, inputs, scratch)
-            row = commands.setdefault(case.command, {"tried": 0, "clean": 0, "not_clean": []})
-            row["tried"] += 1
-            row["clean"] += int(outcome.clean)
-            if not outcome.clean:
-                row["not_clean"].append(
-                    {"case": case.name, "problems": outcome.problems, "stderr": outcome.stderr}
-                )
-            if options.verbose:
-                mark = "ok  " if outcome.clean else "FAIL"
-                print(
-                    f"{mark} {case.command:13s} {case.name:45s} rc={outcome.returncode} "
-                    f"{outcome.seconds:5.1f}s {outcome.note} | {outcome.stderr[:160]}"
-                    + ("" if outcome.clean else f"  <- {outcome.problems}"),
-                    file=sys.stderr,
-                    flush=True,
-                )
-    finally:
-        shutil.rmtree(scratch, ignore_errors=True)
-    tried = sum(row["tried"] for row in commands.values())
-    clean = sum(row["clean"] for row in commands.values())
-    result = {
-        "commands": commands,
-        "tried": tried,
-        "clean": clean,
-        "seconds": round(time.perf_counter() - started, 1),
-    }
+            print(f"{case.command:13s} {case.name}")
+        return 0
+    if not readonly:
+        print("note: root without setpriv; readonly cases are left out", file=sys.stderr)
+    started = time.perf_counter()
+
+    def report(outcome: Outcome) -> None:
+        if options.verbose:
+            print(describe(outcome), file=sys.stderr, flush=True)
+
+    with open_matrix(options.base) as matrix:
+        outcomes = run_cases(cases, matrix, jobs=options.jobs, on_outcome=report)
+    result = summarize(outcomes, time.perf_counter() - started)
     print(json.dumps(result, indent=2))
+    return 0 if result["clean"] == result["tried"] else 1
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

@@ -1,7 +1,7 @@
 """Bring your own plant logs: turn a CSV export into a validated hoflon dataset file.
 
 Your historian export has one row per sample and its own column names. hoflon needs the plant's
-columns (see ``hoflon_cli.plants.registry.get_plant_spec("poly").columns``) in scaled units, one
+columns (see ``hoflon_cli.plants.get_plant("poly").spec.columns``) in scaled units, one
 block of rows per run with steps 0, 1, 2, ... Map your names, scale with the plant's signal spec,
 validate, and write Parquet; then train on the file directly:
 
@@ -22,7 +22,7 @@ import pandas as pd
 from hoflon_cli.data.generate import generate_dataset
 from hoflon_cli.data.io import read_dataset, validate_dataset, write_dataset
 from hoflon_cli.errors import DatasetError
-from hoflon_cli.plants.registry import get_plant_spec
+from hoflon_cli.plants import get_plant
 
 # Historian tag -> hoflon column, for the values your historian stores in physical units.
 RENAME = {"batch": "run_id", "sample": "step", "polymer_kg_m3": "P", "reactor_K": "T"}
@@ -30,7 +30,7 @@ RENAME = {"batch": "run_id", "sample": "step", "polymer_kg_m3": "P", "reactor_K"
 
 def convert(csv_path: Path, out_path: Path, plant: str = "poly") -> pd.DataFrame:
     """Read a historian CSV, map and scale its columns, validate, and write a dataset file."""
-    spec = get_plant_spec(plant)
+    spec = get_plant(plant).spec
     frame = pd.read_csv(csv_path).rename(columns=RENAME)
     for name in ("P", "T"):  # physical -> scaled, using the one source of truth
         if name in frame:
@@ -42,8 +42,9 @@ def convert(csv_path: Path, out_path: Path, plant: str = "poly") -> pd.DataFrame
 
 def _demo_csv(directory: Path) -> Path:
     """A CSV as a historian might export it, made from 3 simulated runs."""
-    spec = get_plant_spec("poly")
-    frame = generate_dataset(spec, 3, seed=11).frame
+    plant = get_plant("poly")
+    spec = plant.spec
+    frame = generate_dataset(plant, 3, seed=11).frame
     for name in ("P", "T"):
         frame[name] = spec.signal(name).to_physical(frame[name].to_numpy())
     frame = frame.rename(columns={v: k for k, v in RENAME.items()})
@@ -60,7 +61,7 @@ def main(argv: list[str]) -> int:
         csv_path, out_path = _demo_csv(tmp), tmp / "my_data.parquet"
     try:
         frame = convert(csv_path, out_path)
-        read_dataset(out_path, get_plant_spec("poly"))  # what `hoflon train-* --dataset` does
+        read_dataset(out_path, get_plant("poly").spec)  # what `hoflon train-* --dataset` does
     except DatasetError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2

@@ -14,7 +14,9 @@ plant engineer would, through the ``hoflon`` command line:
 
 Because the "plant" is secretly the simulator, the example finally does what nobody can do on a
 real plant: it runs HOFLON's recommendations in closed loop on the same noise as the logged
-runs, and checks that the improvement shadow mode predicted is real.
+runs, and checks that the improvement shadow mode predicted is real — and that at k = 0, where
+the closed loop stands exactly in the logged state, HOFLON's action is the shadow's
+recommendation (shadow mode runs the controller's own decision function).
 
     python examples/historian_shadow.py            # 40 start-ups, under a minute
     python examples/historian_shadow.py --small    # 20 start-ups (what the test runs)
@@ -34,8 +36,8 @@ import numpy as np
 import pandas as pd
 
 from hoflon_cli.data.generate import generate_dataset
+from hoflon_cli.plants import POLY
 from hoflon_cli.plants.description import load_description
-from hoflon_cli.plants.registry import get_plant_spec
 from hoflon_cli.policies.pi import AfterBehaviourDraws
 
 HERE = Path(__file__).resolve().parent
@@ -49,7 +51,7 @@ def export_historian_csv(path: Path, n_runs: int, seed: int = 7) -> pd.DataFrame
     Returns the simulator's own (scaled) dataset, for the closed-loop check at the end.
     """
     description = load_description(DESCRIPTION)
-    frame = generate_dataset(get_plant_spec("poly"), n_runs, seed=seed).frame
+    frame = generate_dataset(POLY, n_runs, seed=seed).frame
     log = pd.DataFrame({"BATCH_ID": [f"R101-{2026_0000 + r}" for r in frame["run_id"]]})
     stamps = START + pd.to_timedelta(frame["run_id"] * 7, unit="D")
     stamps = stamps + pd.to_timedelta(frame["step"] * description.dt_seconds, unit="s")
@@ -77,31 +79,30 @@ def hoflon(store: Path, *args: str) -> dict:
     return json.loads(done.stdout)
 
 
-def closed_loop_check(store: Path, runs: list[int], n_runs: int, seed: int, profile: str) -> dict:
-    """Run HOFLON (the shadow's models) on the logged runs' noise; compare cumulative rewards."""
+def closed_loop_check(
+    store: Path, runs: list[int], n_runs: int, seed: int, profile: str
+) -> tuple[pd.DataFrame, tuple[str, ...]]:
+    """Run HOFLON (the shadow's models) on the logged runs' noise: its steps and the MV names."""
     from hoflon_cli.config import load_config
     from hoflon_cli.control.config import ControlConfig
     from hoflon_cli.control.controller import HoflonController
     from hoflon_cli.data.rollout import run_episodes
+    from hoflon_cli.jobs.plants import resolve_plant
     from hoflon_cli.learn.aae import AdversarialAutoencoder
     from hoflon_cli.learn.critic import QCritic
-    from hoflon_cli.plants.description import resolve_plant
-    from hoflon_cli.plants.registry import make_plant
     from hoflon_cli.store import ArtifactStore
 
-    spec = resolve_plant("r101-reactor", store)
+    # the imported plant as the store knows it: its description's signals and loop rule
+    plant = resolve_plant("r101-reactor", store)
     artifacts = ArtifactStore(store, create=False)
-    critic = QCritic.load(artifacts.latest("critic", spec.id).path, plant=spec.id)
-    aae = AdversarialAutoencoder.load(artifacts.latest("aae", spec.id).path, plant=spec.id)
-    control = load_config(ControlConfig, spec.short, "control", profile=profile)
-    features = load_description(DESCRIPTION).loop_features()
-    agent = AfterBehaviourDraws(
-        HoflonController(spec, critic, aae, control, features=features), "poly"
-    )
+    critic = QCritic.load(artifacts.latest("critic", plant.id).path, plant=plant.id)
+    aae = AdversarialAutoencoder.load(artifacts.latest("aae", plant.id).path, plant=plant.id)
+    control = load_config(ControlConfig, plant, "control", profile=profile)
+    # the behaviour PI's draws are the CSTR's: the plant is secretly the simulator
+    agent = AfterBehaviourDraws(HoflonController(plant, critic, aae, control), POLY)
     seeds = np.random.SeedSequence(seed).spawn(n_runs)
     rngs = [np.random.default_rng(seeds[r]) for r in runs]
-    rollout = run_episodes(make_plant("poly"), agent, rngs).to_pandas(runs)
-    return rollout.groupby("run_id")["reward"].sum().to_dict()
+    return run_episodes(POLY, agent, rngs).to_pandas(runs), plant.spec.action_names
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -161,7 +162,8 @@ def main(argv: list[str] | None = None) -> int:
     runs = list(range(n_runs - 3, n_runs))
     frame = pd.read_parquet(Path(imported["path"]) / "data.parquet")
     logged = frame[frame["run_id"].isin(runs)].groupby("run_id")["reward"].sum().to_dict()
-    hoflon_rewards = closed_loop_check(store, runs, n_runs, seed, profile)
+    closed, actions = closed_loop_check(store, runs, n_runs, seed, profile)
+    hoflon_rewards = closed.groupby("run_id")["reward"].sum().to_dict()
     print("simulator check (same noise as the logged runs): cumulative reward")
     confirmed = True
     for run in runs:
@@ -171,7 +173,24 @@ def main(argv: list[str] | None = None) -> int:
             f"     run {run}: logged PI {logged[run]:8.1f}   HOFLON {hoflon_rewards[run]:8.1f}"
             f"   {'better' if better else 'NOT better'}"
         )
-    verdict = "confirmed" if (gain is not None and gain > 0) == confirmed else "NOT confirmed"
+    # at k = 0 the closed loop stands in the logged state (same noise, nothing integrated yet):
+    # there HOFLON's action must be the shadow's recommendation (one decision function)
+    steps = pd.read_parquet(Path(shadow["path"]) / "steps.parquet")
+    recommended = steps[steps["step"] == 0].set_index("run_id").loc[runs]
+    taken = closed[closed["step"] == 0].set_index("run_id").loc[runs]
+    same_start = np.allclose(
+        recommended[[f"{a}_recommended" for a in actions]].to_numpy(),
+        taken[list(actions)].to_numpy(),
+        rtol=0.0,
+        atol=1e-9,
+    )
+    print(
+        "     at k = 0 (the logged state) HOFLON's action "
+        + ("equals" if same_start else "DIFFERS from")
+        + " the shadow's recommendation"
+    )
+    agrees = (gain is not None and gain > 0) == confirmed
+    verdict = "confirmed" if agrees and same_start else "NOT confirmed"
     print(f"shadow mode's predicted improvement is {verdict} by the simulator")
     return 0 if verdict == "confirmed" else 1
 

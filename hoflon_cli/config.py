@@ -2,7 +2,8 @@
 
 Layers, later ones winning key by key (nested tables merge recursively):
 
-1. the package defaults ``hoflon_cli/configs/<plant>.toml``, table ``[<section>]``;
+1. the plant's defaults (its definition's ``config_tables()``: for a built-in plant the package
+   file ``hoflon_cli/configs/<plant>.toml``), table ``[<section>]``;
 2. an optional profile overlay from the same file, ``[profiles.<profile>.<section>]``
    (e.g. ``small``: few trees and epochs, for tests and ``make smoke``);
 3. an optional user file, table ``[<section>]`` (the file may hold tables for other commands,
@@ -21,7 +22,7 @@ import types
 from collections.abc import Mapping
 from importlib import resources
 from pathlib import Path
-from typing import Any, Literal, TypeVar, Union, get_args, get_origin, get_type_hints
+from typing import Any, Literal, Protocol, TypeVar, Union, get_args, get_origin, get_type_hints
 
 from hoflon_cli.errors import ConfigError
 
@@ -38,9 +39,23 @@ __all__ = [
     "package_defaults",
     "require",
     "merge_tables",
+    "ConfigSource",
 ]
 
 T = TypeVar("T")
+
+
+class ConfigSource(Protocol):
+    """Where a plant's defaults come from: a plant definition (anything with these two)."""
+
+    @property
+    def short(self) -> str:
+        """The plant's short name (names the defaults in messages)."""
+        ...
+
+    def config_tables(self) -> dict[str, Any]:
+        """The plant's default tables ([critic], [aae], [iql], [control], [profiles] …)."""
+        ...
 
 
 def read_toml(path: str | Path) -> dict[str, Any]:
@@ -59,21 +74,15 @@ def read_toml(path: str | Path) -> dict[str, Any]:
         raise ConfigError(f"invalid TOML in '{path}': not UTF-8 text") from None
 
 
-def package_defaults(plant_short: str) -> dict[str, Any]:
-    """The parsed package defaults ``hoflon_cli/configs/<plant_short>.toml``."""
-    resource = resources.files("hoflon_cli").joinpath("configs", f"{plant_short}.toml")
+def package_defaults(name: str) -> dict[str, Any]:
+    """The parsed package defaults ``hoflon_cli/configs/<name>.toml`` (a built-in plant's)."""
+    resource = resources.files("hoflon_cli").joinpath("configs", f"{name}.toml")
     if not resource.is_file():
-        # a plant description registered in this process carries its own defaults
-        from hoflon_cli.plants.registry import described_defaults
-
-        tables = described_defaults(plant_short)
-        if tables is None:
-            raise ConfigError(f"no default configuration for plant '{plant_short}'")
-        return tables
+        raise ConfigError(f"no default configuration '{name}' in the package")
     try:
         return tomllib.loads(resource.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as err:  # a packaging bug, still reported in one line
-        raise ConfigError(f"invalid TOML in package defaults {plant_short}.toml: {err}") from None
+        raise ConfigError(f"invalid TOML in package defaults {name}.toml: {err}") from None
 
 
 def require(ok: bool, key: str, value: Any, rule: str) -> None:
@@ -94,16 +103,16 @@ def _table(data: Mapping[str, Any], key: str, where: str) -> dict[str, Any]:
 
 def load_config(
     cls: type[T],
-    plant_short: str,
+    plant: ConfigSource,
     section: str,
     path: str | Path | None = None,
     profile: str | None = None,
 ) -> T:
-    """Build config ``cls`` for one plant from package defaults, a profile and a user file.
+    """Build config ``cls`` for one plant from its defaults, a profile and a user file.
 
     Args:
         cls: A frozen dataclass whose fields all have defaults.
-        plant_short: "poly" or "paper" (selects the package defaults file).
+        plant: The plant's definition (its ``config_tables()`` are the defaults).
         section: The TOML table to read, e.g. "critic", "aae", "iql".
         path: Optional user TOML file; only its ``[section]`` table is used.
         profile: Optional profile name, e.g. "small".
@@ -114,8 +123,8 @@ def load_config(
     Raises:
         ConfigError: Unknown key, wrong type, unknown profile, unreadable or invalid TOML.
     """
-    defaults = package_defaults(plant_short)
-    source = f"{plant_short}.toml"
+    defaults = plant.config_tables()
+    source = f"{plant.short}.toml"
     merged = _check_layer(cls, _table(defaults, section, source), section, source)
     if profile is not None:
         profiles = _table(defaults, "profiles", source)

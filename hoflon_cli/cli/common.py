@@ -8,7 +8,6 @@ Commands are thin: parse options -> one library call -> print. Results go to std
 from __future__ import annotations
 
 import json
-import math
 import os
 import sys
 from collections.abc import Callable, Iterator
@@ -22,7 +21,7 @@ import typer
 from rich.console import Console
 from rich.markup import escape
 
-from hoflon_cli.errors import HoflonError, StoreError
+from hoflon_cli.errors import HoflonError
 
 __all__ = [
     "CliState",
@@ -33,9 +32,9 @@ __all__ = [
     "emit",
     "progress",
     "open_store",
-    "tag_new_artifact",
-    "plant_spec",
+    "resolve_plant",
     "key_value_table",
+    "stored",
     "interactive",
     "CLICK_ERRORS",
     "report_click_error",
@@ -71,24 +70,12 @@ def interactive() -> bool:
     return err_console.is_terminal and not os.environ.get("CI")
 
 
-def _jsonable(obj: Any) -> Any:
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, Path):
-        return str(obj)
-    if hasattr(obj, "item") and callable(obj.item):  # numpy scalars
-        obj = obj.item()
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None
-    return obj
-
-
 def emit(ctx: typer.Context, data: Any, render: Callable[[], None] | None = None) -> None:
     """Print a command's result: JSON on stdout with ``--json``, else ``render()`` (rich)."""
     if get_state(ctx).json or render is None:
-        sys.stdout.write(json.dumps(_jsonable(data), indent=2, sort_keys=False) + "\n")
+        from hoflon_cli.jsonable import to_jsonable
+
+        sys.stdout.write(json.dumps(to_jsonable(data), indent=2, sort_keys=False) + "\n")
         sys.stdout.flush()
     else:
         render()
@@ -135,18 +122,16 @@ def progress(description: str, total: int | None) -> Iterator[Callable[..., None
 
 def open_store(ctx: typer.Context, *, create: bool = True) -> Any:
     """The artifact store named by ``--store`` / ``$HOFLON_STORE``."""
-    from hoflon_cli.store import ArtifactStore
+    from hoflon_cli.jobs.store import open_store as open_at
 
-    return ArtifactStore(get_state(ctx).store_path, create=create)
+    return open_at(get_state(ctx).store_path, create=create)
 
 
-def tag_new_artifact(store: Any, artifact_id: str, tag: str) -> None:
-    """Tag a just-committed artifact; a failure says that the artifact itself was stored."""
-    try:
-        store.tag(artifact_id, tag)
-    except (OSError, StoreError) as err:
-        reason = getattr(err, "strerror", None) or _one_line(err)
-        raise StoreError(f"stored {artifact_id}, but could not tag it '{tag}': {reason}") from None
+def resolve_plant(ctx: typer.Context, name: str) -> Any:
+    """The plant definition a ``--plant`` value names (built-in, description file, imported)."""
+    from hoflon_cli.jobs.plants import resolve_plant as resolve
+
+    return resolve(name, get_state(ctx).store_path)
 
 
 def key_value_table(title: str, rows: list[tuple[str, str]]) -> None:
@@ -161,35 +146,9 @@ def key_value_table(title: str, rows: list[tuple[str, str]]) -> None:
     console.print(table)
 
 
-def plant_spec(name: str) -> Any:
-    """Resolve ``--plant`` to its PlantSpec, or a one-line PlantError.
-
-    Accepts a built-in plant (short or long id), a path to a plant description ``.toml``, or
-    the name of a plant imported into the current store with ``hoflon import-data``.
-    """
-    from hoflon_cli.plants.description import resolve_plant
-
-    return resolve_plant(name, _current_store_path())
-
-
-def _current_store_path() -> Path | None:
-    """The store of the running command (``--store``/``$HOFLON_STORE``), or None outside one."""
-    getter: Any = click.get_current_context
-    try:  # typer >= 0.29 runs commands in its vendored click, which keeps its own context stack
-        from typer._click import globals as vendored
-
-        getter = vendored.get_current_context
-    except ImportError:  # pragma: no cover - an older typer uses click itself
-        pass
-    ctx: Any = getter(silent=True)
-    if ctx is None:
-        ctx = click.get_current_context(silent=True)
-    if ctx is None:
-        return None
-    root = ctx.find_root()
-    if isinstance(root.obj, CliState):
-        return root.obj.store_path
-    return Path(os.environ.get("HOFLON_STORE", "artifacts"))
+def stored(artifact: Any) -> None:
+    """Say on stderr where an artifact was stored."""
+    err_console.print(f"stored in {artifact.path}")
 
 
 def _one_line(err: BaseException) -> str:

@@ -1,7 +1,9 @@
 """The ``hoflon`` command line: the top-level app and how the subcommands are mounted.
 
-Each subcommand lives in its own module and is registered here. Heavy libraries (torch, xgboost,
-pandas) are imported inside the commands, never at module level, so ``hoflon --help`` is quick.
+Each subcommand lives in a module of this package and is registered here (:data:`COMMANDS`).
+A command parses its options, makes one call into :mod:`hoflon_cli.jobs` and renders the
+result. Heavy libraries (torch, xgboost, pandas) are imported inside the jobs, never at module
+level, so ``hoflon --help`` is quick.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from hoflon_cli.cli.common import (
     report_click_error,
 )
 
-__all__ = ["app", "main"]
+__all__ = ["app", "main", "COMMANDS"]
 
 app = typer.Typer(
     name="hoflon",
@@ -70,11 +72,28 @@ def root(
     )
 
 
-def _register() -> None:
-    from hoflon_cli.cli import commands, store_cmd
+COMMANDS: dict[str, tuple[str, str]] = {
+    "simulate": ("data_cmd", "simulate"),
+    "generate-data": ("data_cmd", "generate_data"),
+    "train-critic": ("train_cmd", "train_critic"),
+    "train-aae": ("train_cmd", "train_aae"),
+    "train-iql": ("train_cmd", "train_iql"),
+    "control": ("control_cmd", "control"),
+    "report": ("report_cmd", "report"),
+    "import-data": ("realplant_cmd", "import_data"),
+    "shadow": ("realplant_cmd", "shadow"),
+}
+"""Command name -> (module of ``hoflon_cli.cli``, function). The names never change."""
 
-    for name, (func, settings) in commands.COMMANDS.items():
-        app.command(name, **settings)(func)
+
+def _register() -> None:
+    import importlib
+
+    from hoflon_cli.cli import store_cmd
+
+    for name, (module, function) in COMMANDS.items():
+        command = getattr(importlib.import_module(f"hoflon_cli.cli.{module}"), function)
+        app.command(name)(command)
     app.add_typer(store_cmd.app, name="store")
 
 

@@ -6,7 +6,8 @@ from typing import Any
 
 import typer
 
-from hoflon_cli.cli.common import console, emit, err_console, open_store, plant_spec
+from hoflon_cli.cli import options
+from hoflon_cli.cli.common import console, emit, err_console, open_store, resolve_plant
 
 __all__ = ["report"]
 
@@ -14,41 +15,58 @@ __all__ = ["report"]
 _SHORT_HEADERS = {
     "episodes": "n",
     "cumulative reward": "reward",
-    "reward / best historical": "÷ best hist.",
+    "reward / best historical": "÷ best",
+    "fraction of oracle": "÷ oracle",
 }
-_TERMINAL_DROPS = ("Σ|Δu|",)  # in the report files; left out so the table fits 80 columns
+_SHORT_LABELS = {
+    "Oracle (true model; not available on a real plant)": "Oracle*",
+    "Best historical run (run ": "Best hist. (run ",
+}
+_FOOTNOTE = (
+    "÷ best: mean reward ÷ the best historical run's; ÷ oracle: ÷ the oracle's mean; "
+    "* true model and state, not available on a real plant. RMSEs to 3 decimals (all digits in "
+    "the report files)."
+)
+_TERMINAL_DROPS = ("Σ|Δu|", "episodes")  # in the report files; dropped to fit 100 columns
 
 
 def _table(title: str, headers: list[str], cells: list[list[str]]) -> Any:
-    """A compact rich table: short headers, the first column unwrapped.
+    """A compact rich table: short headers, no wrapping inside a cell.
 
-    Cells keep their ``mean ± std`` spaces so that a narrow terminal wraps them at the ``±``
-    instead of cutting digits off.
+    A ``mean ± std`` cell is kept on one line (its spaces are non-breaking), so a narrow
+    terminal crops the table instead of breaking a value from its spread.
     """
     from rich import box
     from rich.table import Table
 
     keep = [i for i, header in enumerate(headers) if header not in _TERMINAL_DROPS]
-    table = Table(title=title, title_justify="left", box=box.SIMPLE_HEAD, pad_edge=False)
+    table = Table(
+        title=title, title_justify="left", box=box.SIMPLE_HEAD, pad_edge=False, show_edge=False,
+        collapse_padding=True,
+    )  # fmt: skip
     for i in keep:
         header = _SHORT_HEADERS.get(headers[i], headers[i])
-        table.add_column(header, justify="left" if i == 0 else "right", no_wrap=i == 0)
+        table.add_column(header, justify="left" if i == 0 else "right", no_wrap=True)
     for row in cells:
-        label = row[0].replace("Best historical run (run ", "Best hist. (run ")
-        table.add_row(label, *[row[i] for i in keep[1:]])
+        label = row[0]
+        for long, short in _SHORT_LABELS.items():
+            label = label.replace(long, short)
+        table.add_row(label, *[row[i].replace(" ± ", "\u00a0±\u00a0") for i in keep[1:]])
     return table
 
 
-def _render(summary: dict[str, Any], report: Any) -> None:
+def _render(definition: Any, summary: dict[str, Any], report: Any) -> None:
     from hoflon_cli.report.tables import comparison_cells, paper_cells
 
-    spec = plant_spec(summary["plant"]["id"])
-    headers, cells = comparison_cells(spec, summary["table"], summary["best_historical"])
-    title = f"{spec.id}: mean ± std over episodes (historical: {summary['dataset']})"
+    spec = definition.spec
+    headers, cells = comparison_cells(spec, summary["table"], summary["best_historical"], 3)
+    counts = "/".join(dict.fromkeys(str(row["n_episodes"]) for row in summary["table"]))
+    title = f"{spec.id}: mean ± std over {counts} episodes (historical: {summary['dataset']})"
     console.print(_table(title, headers, cells))
+    console.print(_FOOTNOTE, width=100)
     if summary["paper"]["rows"]:
         headers, cells = paper_cells(spec, summary["paper"]["rows"])
-        console.print(_table("the paper's table (SPEC 7)", headers, cells))
+        console.print(_table("the paper's Table 10", headers, cells))
         if summary["paper"]["note"]:
             err_console.print(f"note: {summary['paper']['note']}")
     for warning in summary["warnings"]:
@@ -58,16 +76,14 @@ def _render(summary: dict[str, Any], report: Any) -> None:
 
 def report(
     ctx: typer.Context,
-    plant: str = typer.Option(..., "--plant", "-p", help="Plant: poly or paper (or the long ids)."),
+    plant: str = options.PLANT,
     rollout: list[str] = typer.Option(
         None,
         "--rollout",
         "-r",
         metavar="REF",
-        help=(
-            "Rollout to report, repeatable: a full id (polymerization-cstr/rollout/v3), vN or a "
-            "tag. Default: the newest rollout of every strategy."
-        ),
+        help="Rollout to report, repeatable: a full id (polymerization-cstr/rollout/v3), vN or "
+        "a tag. Default: the newest rollout of every strategy.",
     ),
 ) -> None:
     """Compare Historical, IQL, HOFLON and PI: the paper's table, figures and provenance.
@@ -76,10 +92,9 @@ def report(
 
     Example: hoflon report --plant poly --rollout v3 --rollout v4
     """
-    from hoflon_cli.report.build import build_report
+    from hoflon_cli.jobs.report import report as run
 
-    spec = plant_spec(plant)
-    store = open_store(ctx)
-    result = build_report(store, spec, tuple(rollout or ()))
+    definition = resolve_plant(ctx, plant)
+    result = run(open_store(ctx), definition, tuple(rollout or ()))
     data = {**result.summary, "artifact": result.artifact.id, "path": str(result.artifact.path)}
-    emit(ctx, data, lambda: _render(result.summary, result))
+    emit(ctx, data, lambda: _render(definition, result.summary, result))

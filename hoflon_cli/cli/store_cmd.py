@@ -74,56 +74,40 @@ def list_artifacts(
 
     Example: hoflon store list --plant poly --kind critic
     """
+    from hoflon_cli.jobs.inventory import listing
+
     store = open_store(ctx)
-    artifacts = store.list(kind=kind, plant=plant)
-    latest: dict[tuple[str, str], int] = {}
-    tags: dict[tuple[str, str], dict[str, int]] = {}
-    for art in artifacts:
-        key = (art.plant, art.kind)
-        latest[key] = max(latest.get(key, 0), art.version)
-        if key not in tags:
-            tags[key] = store.tags(art.kind, art.plant)
+    rows = listing(store, plant, kind)
+    emit(ctx, rows, lambda: _render_listing(store, rows))
 
-    def names(art: Any) -> list[str]:
-        key = (art.plant, art.kind)
-        found = [n for n, v in tags[key].items() if v == art.version]
-        return (["latest"] if latest[key] == art.version else []) + found
 
-    rows = [{**art.summary(), "tags": names(art)} for art in artifacts]
-
-    def render() -> None:
-        if not rows:
-            if store.is_empty():
-                console.print(f"store {store.display_root} is empty — {_START_HINT}")
-            else:
-                console.print(
-                    f"no matching artifacts in store {store.display_root} "
-                    "(try without --plant/--kind)"
-                )
-            return
-        # one table per plant, so the artifact column can drop the (long) plant id
-        for plant_id in dict.fromkeys(row["plant"] for row in rows):
-            table = Table(title=f"{plant_id}  ({store.display_root})", title_justify="left")
-            table.add_column("artifact", no_wrap=True)
-            table.add_column("created (UTC)", no_wrap=True)
-            table.add_column("size", justify="right", no_wrap=True)
-            table.add_column("tags")
-            table.add_column("parents")
-            table.add_column("metrics")
-            for row in rows:
-                if row["plant"] != plant_id:
-                    continue
-                table.add_row(
-                    _relative(row["id"], plant_id),
-                    _when(row["created_at"]),
-                    _size(row["size"]),
-                    ", ".join(row["tags"]),
-                    ", ".join(_relative(parent, plant_id) for parent in row["parents"]),
-                    _metric_text(row["metrics"]),
-                )
-            console.print(table)
-
-    emit(ctx, rows, render)
+def _render_listing(store: Any, rows: list[dict[str, Any]]) -> None:
+    if not rows:
+        if store.is_empty():
+            console.print(f"store {store.display_root} is empty — {_START_HINT}")
+        else:
+            console.print(
+                f"no matching artifacts in store {store.display_root} (try without --plant/--kind)"
+            )
+        return
+    # one table per plant, so the artifact column can drop the (long) plant id
+    for plant_id in dict.fromkeys(row["plant"] for row in rows):
+        table = Table(title=f"{plant_id}  ({store.display_root})", title_justify="left")
+        table.add_column("artifact", no_wrap=True)
+        table.add_column("created (UTC)", no_wrap=True)
+        table.add_column("size", justify="right", no_wrap=True)
+        for column in ("tags", "parents", "metrics"):
+            table.add_column(column)
+        for row in (r for r in rows if r["plant"] == plant_id):
+            table.add_row(
+                _relative(row["id"], plant_id),
+                _when(row["created_at"]),
+                _size(row["size"]),
+                ", ".join(row["tags"]),
+                ", ".join(_relative(parent, plant_id) for parent in row["parents"]),
+                _metric_text(row["metrics"]),
+            )
+        console.print(table)
 
 
 @app.command("show")
@@ -139,53 +123,49 @@ def show(
 
     Example: hoflon store show latest --plant poly --kind critic
     """
-    store = open_store(ctx)
-    art = store.resolve(ref, kind=kind, plant=plant, verify=False)
-    check = store.verify(art.id)[0]
-    data = {
-        "id": art.id,
-        "path": str(art.path),
-        "verified": check.ok,
-        "problem": check.problem,
-        "tags": store.tags_of(art),
-        "children": store.children(art),
-        "manifest": art.manifest,
-    }
+    from hoflon_cli.jobs.inventory import describe
 
-    def render() -> None:
-        manifest = art.manifest
-        info = Table.grid(padding=(0, 2))
-        info.add_column(style="bold")
-        info.add_column()
-        status = "[green]ok[/]" if check.ok else f"[red]FAILED[/] {check.problem}"
-        for label, value in (
-            ("id", art.id),
-            ("path", str(art.path)),
-            ("created (UTC)", _when(art.created_at)),
-            ("hoflon", str(manifest.get("hoflon_version"))),
-            ("git commit", str(manifest.get("git_commit") or "unknown")),
-            ("seed", str(art.seed)),
-            ("parents", ", ".join(art.parents) or "-"),
-            ("children", ", ".join(data["children"]) or "-"),
-            ("tags", ", ".join(data["tags"]) or "-"),
-            ("hashes", status),
-        ):
-            info.add_row(label, value)
-        console.print(info)
-        if art.metrics:
-            metrics = Table("metric", "value", title="metrics", title_justify="left")
-            for key, value in art.metrics.items():
-                metrics.add_row(key, json.dumps(value) if not isinstance(value, str) else value)
-            console.print(metrics)
-        files = Table("file", "size", "sha256", title="files", title_justify="left")
-        for name, entry in art.files.items():
-            files.add_row(name, _size(entry["size"]), entry["sha256"][:16] + "…")
-        console.print(files)
-        if art.config:
-            console.print("[bold]config[/]")
-            console.print(json.dumps(art.config, indent=2), markup=False)
+    data = describe(open_store(ctx), ref, plant, kind)
+    art = data.pop("artifact")
+    emit(ctx, data, lambda: _render_show(art, data))
 
-    emit(ctx, data, render)
+
+def _render_show(art: Any, data: dict[str, Any]) -> None:
+    manifest = art.manifest
+    info = Table.grid(padding=(0, 2))
+    info.add_column(style="bold")
+    info.add_column()
+    status = "[green]ok[/]" if data["verified"] else f"[red]FAILED[/] {data['problem']}"
+    for label, value in (
+        ("id", art.id),
+        ("path", str(art.path)),
+        ("created (UTC)", _when(art.created_at)),
+        ("hoflon", str(manifest.get("hoflon_version"))),
+        ("git commit", str(manifest.get("git_commit") or "unknown")),
+        ("seed", str(art.seed)),
+        ("parents", ", ".join(art.parents) or "-"),
+        ("children", ", ".join(data["children"]) or "-"),
+        ("tags", ", ".join(data["tags"]) or "-"),
+        ("hashes", status),
+    ):
+        info.add_row(label, value)
+    console.print(info)
+    _render_contents(art)
+
+
+def _render_contents(art: Any) -> None:
+    if art.metrics:
+        metrics = Table("metric", "value", title="metrics", title_justify="left")
+        for key, value in art.metrics.items():
+            metrics.add_row(key, json.dumps(value) if not isinstance(value, str) else value)
+        console.print(metrics)
+    files = Table("file", "size", "sha256", title="files", title_justify="left")
+    for name, entry in art.files.items():
+        files.add_row(name, _size(entry["size"]), entry["sha256"][:16] + "…")
+    console.print(files)
+    if art.config:
+        console.print("[bold]config[/]")
+        console.print(json.dumps(art.config, indent=2), markup=False)
 
 
 @app.command("verify")
@@ -199,7 +179,10 @@ def verify(
 
     Example: hoflon store verify            (everything)
     """
+    from hoflon_cli.jobs.inventory import scope
+
     store = open_store(ctx)
+    plant, ref = scope(plant, ref)
     results = store.verify(ref, kind=kind, plant=plant)
     ok = all(r.ok for r in results)
     data = {"ok": ok, "checked": len(results), "results": [dataclasses.asdict(r) for r in results]}
@@ -237,8 +220,10 @@ def tag(
 
     Example: hoflon store tag latest paper-run --plant poly --kind critic
     """
-    store = open_store(ctx)
-    art = store.tag(ref, name, kind=kind, plant=plant)
+    from hoflon_cli.jobs.inventory import scope
+
+    plant, ref = scope(plant, ref)
+    art = open_store(ctx).tag(str(ref), name, kind=kind, plant=plant)
     emit(
         ctx,
         {"id": art.id, "tag": name},
@@ -257,8 +242,9 @@ def untag(
 
     Example: hoflon store untag paper-run --plant poly --kind critic
     """
-    store = open_store(ctx)
-    version = store.untag(name, kind=kind, plant=plant)
+    from hoflon_cli.jobs.inventory import scope
+
+    version = open_store(ctx).untag(name, kind=kind, plant=str(scope(plant)[0]))
     emit(
         ctx,
         {"tag": name, "version": version},
@@ -282,8 +268,10 @@ def rm(
 
     Example: hoflon store rm polymerization-cstr/critic/v2
     """
-    store = open_store(ctx)
-    result = store.rm(ref, kind=kind, plant=plant, force=force)
+    from hoflon_cli.jobs.inventory import scope
+
+    plant, ref = scope(plant, ref)
+    result = open_store(ctx).rm(str(ref), kind=kind, plant=plant, force=force)
     if result.children:
         err_console.print(
             f"[yellow]warning:[/] {result.id} was a parent of {', '.join(result.children)}; "

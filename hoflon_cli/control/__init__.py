@@ -1,15 +1,8 @@
-"""Online phase: the HOFLON controller, its solvers, the IQL wrapper and closed-loop evaluation.
+"""Online phase: the HOFLON decision and controller, its solvers, the IQL wrapper, the oracle.
 
 Light to import: torch and xgboost are only imported by the models handed in.
 """
 
-from hoflon_cli.control.closed_loop import (
-    EVALUATION_SPAWN_KEY,
-    VALIDATION_SPAWN_KEY,
-    Rollout,
-    episode_seeds,
-    evaluate,
-)
 from hoflon_cli.control.config import (
     BatchedSolverConfig,
     ControlConfig,
@@ -17,7 +10,8 @@ from hoflon_cli.control.config import (
     Weights,
     control_config_from_dict,
 )
-from hoflon_cli.control.controller import STEP_LOG_COLUMNS, HoflonController, objective_scales
+from hoflon_cli.control.controller import STEP_LOG_COLUMNS, HoflonController
+from hoflon_cli.control.decision import Decision, DecisionMaker, DecisionState, objective_scales
 from hoflon_cli.control.iql_policy import IQLController
 from hoflon_cli.control.objective import (
     Objective,
@@ -32,7 +26,9 @@ __all__ = [
     "BatchedSolver",
     "BatchedSolverConfig",
     "ControlConfig",
-    "EVALUATION_SPAWN_KEY",
+    "Decision",
+    "DecisionMaker",
+    "DecisionState",
     "HoflonController",
     "IQLController",
     "Objective",
@@ -40,14 +36,10 @@ __all__ = [
     "ObjectiveTerms",
     "PortfolioConfig",
     "PortfolioSolver",
-    "Rollout",
     "STEP_LOG_COLUMNS",
-    "VALIDATION_SPAWN_KEY",
     "Weights",
     "control_config_from_dict",
     "critic_action_knots",
-    "episode_seeds",
-    "evaluate",
     "make_solver",
     "objective_scales",
     "objective_terms",

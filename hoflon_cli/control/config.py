@@ -1,9 +1,9 @@
 """Settings of the online phase: objective weights, weight schedule, φ_lat space and solvers.
 
 The ``[control]`` table of a plant's TOML fills :class:`ControlConfig`. The dataclass defaults
-are the authors' polymerization settings (SPEC 6); per-plant values live in the TOML files.
+are the authors' polymerization settings (docs/method.md §6); per-plant values live in the TOML files.
 
-The decision at step k is (SPEC 6)::
+The decision at step k is (docs/method.md §6)::
 
     a_k* = argmax_{a in bounds}  w_Q·Q̂(s_k, e_k, I_k, a)/q_scale − w_AE·φ_lat(s_k, a)/φ_scale
                                  − w_dU·‖a − a_{k−1}‖²
@@ -72,12 +72,6 @@ class BatchedSolverConfig:
     """Factor applied to an action's line radius after a round without improvement along it."""
     refine_cloud_points: int = 4
     """Joint moves per refinement round (within the current line radii)."""
-    walk_rounds: int = 0
-    """Rounds of a cell walk after refinement: each action moved alone by ±1, ±2, ±4 … of the
-    critic's cells along it (a batched coordinate search on the critic's own grid; needs the
-    critic's knots; 0 turns it off)."""
-    walk_steps: int = 3
-    """Moves per direction and action in a walk round: 2^t cells for t = 0 … walk_steps−1."""
     line_rounds: int = 2
     """Rounds of exact line searches after refinement: each action in turn moves to the best
     cell along it, with Q̂ at every critic cell of the line read from the trees at once
@@ -95,7 +89,7 @@ class BatchedSolverConfig:
 
 @dataclass(frozen=True)
 class PortfolioConfig:
-    """The authors' derivative-free portfolio (SPEC 6), evaluating one candidate at a time."""
+    """The authors' derivative-free portfolio (docs/method.md §6), evaluating one candidate at a time."""
 
     methods: tuple[str, ...] = ("nelder-mead", "powell", "direct")
     """Solvers run in turn: any of "nelder-mead", "powell", "direct"."""
@@ -116,7 +110,7 @@ _SOLVERS = ("batched", "portfolio")
 
 @dataclass(frozen=True)
 class ControlConfig:
-    """Online HOFLON controller settings (defaults: the authors' poly code, SPEC 6)."""
+    """Online HOFLON controller settings (defaults: the authors' poly code, docs/method.md §6)."""
 
     w_q: float = 6.0
     """Transient weight of the critic term."""
@@ -186,8 +180,6 @@ class ControlConfig:
             b.refine_line_steps,
             b.cloud_points,
             b.refine_rounds,
-            b.walk_rounds,
-            b.walk_steps,
             b.line_rounds,
         )
         if min(counts) < 0:
@@ -226,10 +218,17 @@ def control_config_from_dict(data: dict) -> ControlConfig:
     """Rebuild a :class:`ControlConfig` from ``config_to_dict`` output (e.g. a manifest).
 
     ``None`` values (settled weights equal to the transient ones) are dropped first, since a
-    TOML/typed layer cannot hold them.
+    TOML/typed layer cannot hold them; so are the settings of the retired cell walk
+    (``walk_rounds``, ``walk_steps``: always off) that older manifests carry.
     """
     from hoflon_cli.config import config_from_dict
 
-    return config_from_dict(
-        ControlConfig, {k: v for k, v in data.items() if v is not None}, "saved control config"
-    )
+    values = {k: v for k, v in data.items() if v is not None}
+    if isinstance(values.get("batched"), dict):
+        values["batched"] = {
+            k: v for k, v in values["batched"].items() if k not in _RETIRED_BATCHED_KEYS
+        }
+    return config_from_dict(ControlConfig, values, "saved control config")
+
+
+_RETIRED_BATCHED_KEYS = ("walk_rounds", "walk_steps")

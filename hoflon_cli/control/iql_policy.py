@@ -1,4 +1,4 @@
-"""The IQL baseline as a lockstep Policy (SPEC 5.3): a = clip(π(s_k)).
+"""The IQL baseline as a lockstep Policy (docs/method.md §5.3): a = clip(π(s_k)).
 
 The state features s_k (the critic features without the actions) are built by the plant's
 LoopFeatures exactly as dataset row k defines them, with the integrators advanced by e_k; an
@@ -8,19 +8,17 @@ policy sees the unheld integrators because it must act before its action is know
 
 from __future__ import annotations
 
-import copy
 import time
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
-from hoflon_cli.control.controller import loop_features_for
-from hoflon_cli.control.objective import FeatureLayout
+from hoflon_cli.control.features import FeatureLayout
 from hoflon_cli.errors import PlantError
 
 if TYPE_CHECKING:
-    from hoflon_cli.plants.base import PlantSpec
+    from hoflon_cli.plants.definition import PlantDefinition
 
 __all__ = ["IQLController", "ActionModel"]
 
@@ -37,10 +35,9 @@ class IQLController:
     """IQL policy over N lockstep episodes (``reset(rngs)``, ``act(obs)``).
 
     Args:
-        spec: The plant spec.
+        plant: The plant's definition.
         model: A fitted IQL policy model (``predict_actions(states)`` on its
             ``state_features``; default features ``spec.state_features``).
-        features: A LoopFeatures of the plant (default: the plant's own).
 
     Attributes:
         features: After ``act`` at step k it holds row k's errors and integrators.
@@ -49,14 +46,15 @@ class IQLController:
 
     name = "iql"
 
-    def __init__(self, spec: PlantSpec, model: ActionModel, *, features: Any = None) -> None:
+    def __init__(self, plant: PlantDefinition, model: ActionModel) -> None:
+        spec = plant.spec
         if len(spec.integrators) != spec.n_actions:
             raise PlantError(f"plant {spec.short}: the IQL wrapper needs one integrator per action")
         self.spec = spec
         self.model = model
         names = getattr(model, "state_features", None) or spec.state_features
         self.layout = FeatureLayout(spec, names, "IQL policy")
-        self.features = features if features is not None else loop_features_for(spec)
+        self.features = plant.loop_features()
         self.low, self.high = spec.action_low, spec.action_high
         self._n: int | None = None
         self.step_log: list[dict[str, np.ndarray]] = []
@@ -77,13 +75,11 @@ class IQLController:
             raise PlantError("IQLController.act() called before reset()")
         observations = np.asarray(observations, dtype=np.float64)
         errors = np.asarray(self.features.errors(observations), dtype=np.float64)
-        trial = copy.deepcopy(self.features)
-        trial.advance(errors, np.zeros((len(errors), len(self.spec.integrators)), dtype=bool))
-        states = self.layout.base(observations, errors, np.array(trial.integrators)).rows
+        states = self.layout.base(observations, errors, self.features.preview(errors)).rows
         started = time.perf_counter()
         raw = np.asarray(self.model.predict_actions(states), dtype=np.float64)
         seconds = time.perf_counter() - started
         actions = np.clip(raw.reshape(len(errors), self.spec.n_actions), self.low, self.high)
-        self.features.advance(errors, (actions <= self.low) | (actions >= self.high))
+        self.features.advance(errors, self.features.hold_mask(actions))
         self.step_log.append({"solve_ms": np.full(len(errors), 1e3 * seconds / len(errors))})
         return actions

@@ -1,4 +1,4 @@
-"""Decision-time optimisers of the HOFLON objective (SPEC 6).
+"""Decision-time optimisers of the HOFLON objective (docs/method.md §6).
 
 Both solvers maximise J_i(a) of a :class:`~hoflon_cli.control.objective.StepProblem` for every
 lockstep episode i, starting from a warm start a_{k−1}, and return actions inside the box.
@@ -224,8 +224,6 @@ class BatchedSolver:
         self._line = line_pattern(dim, config.line_steps)
         self._refine_line = line_pattern(dim, config.refine_line_steps)
         self._polish_line = line_pattern(dim, config.polish_steps)
-        # ±2^t cells along each action: line_pattern's ±2^-t scaled by 2^(steps-1)
-        self._walk = line_pattern(dim, config.walk_steps) * 2.0 ** max(config.walk_steps - 1, 0)
         self._clouds = [
             radius * unit_pattern(config.cloud_points, dim, seed + 1 + i)
             for i, radius in enumerate(config.cloud_radii)
@@ -241,10 +239,9 @@ class BatchedSolver:
         c = self.config
         first = 1 + c.global_points + 2 * self.dim + len(self._line) + sum(map(len, self._clouds))
         per_start = 2 + len(self._refine_line) + c.refine_cloud_points
-        walk = c.walk_rounds * (1 + len(self._walk)) if self.warp.has_cells else 0
         # the line searches' ends, scored with the critic (the lines themselves read the trees)
         lines = (2 if c.line_from_previous else 1) if c.line_rounds and self.warp.has_cells else 0
-        return first + c.refine_rounds * max(1, c.refine_starts) * per_start + walk + lines
+        return first + c.refine_rounds * max(1, c.refine_starts) * per_start + lines
 
     @staticmethod
     def _best_moves(
@@ -361,9 +358,6 @@ class BatchedSolver:
         winner = np.argmax(best_value, axis=1)  # the earliest start on ties
         action, value = best_action[rows, winner], best_value[rows, winner]
         terms_at = best_terms.take((rows, winner))
-        if config.walk_rounds and warp.has_cells:
-            action, value, terms_at, extra = self._cell_walk(problem, action, value, terms_at)
-            n_evaluations += extra
         if config.line_rounds and warp.has_cells and problem.has_lines:
             action, value, terms_at, extra = self._line_searches(
                 problem, (action, value, terms_at), (start, start_terms)
@@ -373,33 +367,6 @@ class BatchedSolver:
             action, terms_at, extra = self._polish(problem, action, value, terms_at)
             n_evaluations += extra
         return SolveResult(action, terms_at, n_evaluations)
-
-    def _cell_walk(
-        self, problem: StepProblem, action: np.ndarray, value: np.ndarray, terms: ObjectiveTerms
-    ) -> tuple[np.ndarray, np.ndarray, ObjectiveTerms, int]:
-        """Move each action alone by ±2^t of the critic's cells along it, keeping improvements.
-
-        In warped coordinates every critic cell along action j is 1/n_cells_j wide, so a move
-        of m/n_cells_j lands m cells away: the batched analogue of a coordinate line search
-        that visits the neighbouring cells, where the portfolio's Powell steps find small gains.
-        Each round also tries the sum of the last round's best improving per-action moves.
-        """
-        n, dim = action.shape
-        width = 1.0 / np.asarray(self.warp.n_cells, dtype=np.float64)  # (d,) z-width of a cell
-        pattern = self._walk * width[None, :]  # (m, d) moves in z
-        target = self.warp.to_search(action)  # the last round's joint move (none at first)
-        spent = 0
-        for _ in range(self.config.walk_rounds):
-            z = self.warp.to_search(action)
-            points = np.concatenate([target[:, None, :], z[:, None, :] + pattern[None]], axis=1)
-            candidates = self.warp.to_action(np.clip(points, 0.0, 1.0))
-            trial = problem.evaluate(candidates)
-            spent += candidates.shape[1]
-            total = trial.total
-            cells, _ = self._best_moves(self._walk, total[:, 1:], value)
-            target = z + cells * width[None, :]
-            action, value, terms = _keep_best(candidates, total, trial, action, value, terms)
-        return action, value, terms, spent
 
     def _line_search(
         self, problem: StepProblem, action: np.ndarray, value: np.ndarray, terms: ObjectiveTerms
@@ -534,7 +501,7 @@ def _select(mask: np.ndarray, a: ObjectiveTerms, b: ObjectiveTerms) -> Objective
 class PortfolioSolver:
     """The authors' portfolio: Nelder–Mead, Powell and DIRECT, one model call per candidate.
 
-    Poly (SPEC 6): Nelder–Mead maxiter 250 with its result clipped, Powell with bounds maxiter
+    Poly (docs/method.md §6): Nelder–Mead maxiter 250 with its result clipped, Powell with bounds maxiter
     250, DIRECT maxiter 40 eps 0.1. Paper machine: Nelder–Mead and Powell unbounded, maxiter 800,
     candidates clipped before evaluation. Each episode is solved on its own; the lowest −J at the
     clipped results wins (the first solver on ties).

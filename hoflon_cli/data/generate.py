@@ -16,9 +16,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from hoflon_cli import __version__
-from hoflon_cli.data.rollout import Trajectories, resolve_plant, run_episodes
+from hoflon_cli.data.io import DATASET_SCHEMA_VERSION
+from hoflon_cli.data.rollout import Trajectories, run_episodes, simulator_for
 from hoflon_cli.errors import ConfigError
-from hoflon_cli.plants.base import Plant, PlantSpec
+from hoflon_cli.plants.base import Plant
+from hoflon_cli.plants.definition import PlantDefinition
+from hoflon_cli.plants.registry import get_plant
 from hoflon_cli.policies.constant import ConstantPolicy
 from hoflon_cli.policies.pi import PIPolicy
 
@@ -26,16 +29,12 @@ if TYPE_CHECKING:  # pragma: no cover
     import pandas as pd
 
 __all__ = [
-    "SCHEMA_VERSION",
     "GeneratedDataset",
     "generate_dataset",
     "run_generators",
     "simulate_episode",
     "simulate_trajectories",
 ]
-
-SCHEMA_VERSION = 1
-"""Version of the dataset layout (columns and metadata keys)."""
 
 
 @dataclass
@@ -59,6 +58,7 @@ def _chunk_bounds(n_runs: int, n_chunks: int) -> list[tuple[int, int]]:
 
 
 def _run_chunk(
+    definition: PlantDefinition,
     plant: Plant,
     seed: int,
     n_runs: int,
@@ -68,7 +68,7 @@ def _run_chunk(
 ) -> tuple[pd.DataFrame, list[dict[str, Any]]]:
     seqs = np.random.SeedSequence(seed).spawn(n_runs)[lo:hi]
     rngs = [np.random.default_rng(s) for s in seqs]
-    policy = PIPolicy.for_plant(plant.spec, randomize=randomize)
+    policy = PIPolicy(definition, randomize=randomize)
     traj = run_episodes(plant, policy, rngs)
     return traj.to_pandas(run_ids=range(lo, hi)), traj.policy_params
 
@@ -80,7 +80,7 @@ def _check_int(name: str, value: Any, minimum: int) -> int:
 
 
 def generate_dataset(
-    plant: str | PlantSpec | Plant,
+    plant: str | PlantDefinition,
     n_runs: int,
     seed: int = 0,
     *,
@@ -96,7 +96,7 @@ def generate_dataset(
     """Simulate ``n_runs`` historical PI runs of ``plant``.
 
     Args:
-        plant: plant name ("poly", "paper", long ids), spec or instance.
+        plant: the plant's definition (or a registered plant's name).
         n_runs: number of runs (episodes).
         seed: root seed; run r uses ``default_rng(SeedSequence(seed).spawn(n_runs)[r])``.
         jobs: worker processes (joblib); the result does not depend on it.
@@ -115,13 +115,14 @@ def generate_dataset(
     n_runs = _check_int("runs", n_runs, 1)
     jobs = _check_int("jobs", jobs, 1)
     seed = _check_int("seed", seed, 0)
-    sim = resolve_plant(plant, n_steps=n_steps, plant_params=plant_params)
+    definition = get_plant(plant)
+    sim = simulator_for(definition, n_steps=n_steps, plant_params=plant_params)
     n_chunks = min(n_runs, jobs if n_chunks is None else _check_int("chunks", n_chunks, 1))
     bounds = _chunk_bounds(n_runs, n_chunks)
 
     from hoflon_cli.parallel import run_chunks
 
-    tasks = [(sim, seed, n_runs, lo, hi, randomize_gains) for lo, hi in bounds]
+    tasks = [(definition, sim, seed, n_runs, lo, hi, randomize_gains) for lo, hi in bounds]
     parts: list[tuple[pd.DataFrame, list[dict[str, Any]]]] = []
     results = run_chunks(_run_chunk, tasks, jobs=jobs, backend=backend, scheduler=scheduler)
     for (lo, hi), part in zip(bounds, results, strict=True):
@@ -135,7 +136,7 @@ def generate_dataset(
     gains = [g for p in parts for g in p[1]]
     spec = sim.spec
     metadata = {
-        "schema_version": SCHEMA_VERSION,
+        "schema_version": DATASET_SCHEMA_VERSION,
         "hoflon_version": __version__,
         "plant_id": spec.id,
         "plant_version": spec.version,
@@ -152,7 +153,7 @@ def generate_dataset(
 
 
 def simulate_episode(
-    plant: str | PlantSpec | Plant,
+    plant: str | PlantDefinition,
     *,
     seed: int = 0,
     policy: str = "pi",
@@ -176,7 +177,7 @@ def simulate_episode(
 
 
 def simulate_trajectories(
-    plant: str | PlantSpec | Plant,
+    plant: str | PlantDefinition,
     *,
     seed: int = 0,
     policy: str = "pi",
@@ -191,23 +192,24 @@ def simulate_trajectories(
     ``generate_dataset(plant, n_runs, seed)`` for any ``n_runs``.
 
     Args:
-        plant: plant name, spec or instance.
+        plant: the plant's definition (or a registered plant's name).
         seed: root seed of the episode.
         policy: "pi" (gains drawn from the seed), "pi-base" (base gains) or "constant".
         action: the scaled action of ``policy="constant"``.
         n_steps: override the episode length.
         plant_params: overrides of the plant's params dataclass.
     """
-    sim = resolve_plant(plant, n_steps=n_steps, plant_params=plant_params)
+    definition = get_plant(plant)
+    sim = simulator_for(definition, n_steps=n_steps, plant_params=plant_params)
     rngs = run_generators(_check_int("seed", seed, 0), 1)
     if policy == "constant":
         if action is None:
             raise ConfigError("a constant policy needs an action")
-        chosen: Any = ConstantPolicy(sim.spec, action)
+        chosen: Any = ConstantPolicy(definition, action)
     elif policy in ("pi", "pi-base"):
         if action is not None:
             raise ConfigError("an action can only be given with the constant policy")
-        chosen = PIPolicy.for_plant(sim.spec, randomize=policy == "pi")
+        chosen = PIPolicy(definition, randomize=policy == "pi")
     else:
         raise ConfigError(f"unknown policy '{policy}' (known: pi, pi-base, constant)")
     return run_episodes(sim, chosen, rngs)

@@ -8,8 +8,8 @@ Two layouts are read:
   bounds, that episodes are contiguous blocks of rows, and (with a time column) that samples
   are ``dt_seconds`` apart. It then scales the signals, builds the error and integrator columns
   with the plant's loop features and computes (or reads) the reward.
-* **The authors' CSV layouts of the two benchmark plants** (SPEC 2.5 / 3.5; the poly file calls
-  the monomer ``A``): already scaled, checked like any dataset file.
+* **The authors' CSV layout of a built-in plant** (its definition's ``authors_layout``; the poly
+  file calls the monomer ``A``): already scaled, checked like any dataset file.
 
 Units in a log. A CSV states a column's unit either in its header, ``TAG [unit]``, or in a
 units row right under the header (a row in which no cell is a number). A Parquet file states it
@@ -39,23 +39,18 @@ from hoflon_cli.errors import DatasetError
 
 if TYPE_CHECKING:
     from hoflon_cli.plants.base import PlantSpec
+    from hoflon_cli.plants.definition import PlantDefinition
     from hoflon_cli.plants.description import PlantDescription
-    from hoflon_cli.store import Artifact, ArtifactStore
 
 __all__ = [
     "RawLog",
     "ImportedLog",
-    "AUTHORS_RENAMES",
     "read_log",
     "normalize_unit",
     "import_log",
     "import_described",
     "import_authors",
-    "save_import",
 ]
-
-AUTHORS_RENAMES = {"poly": {"A": "M"}, "paper": {}}
-"""Column renames from the authors' CSV layouts to ours (SPEC 2.5 / 3.5)."""
 
 _HEADER_UNIT = re.compile(r"^(.*?)\s*\[([^\[\]]*)\]\s*$")
 _SUPERSCRIPTS = str.maketrans("⁰¹²³⁴⁵⁶⁷⁸⁹⁻", "0123456789-")
@@ -359,12 +354,10 @@ def import_described(raw: RawLog, description: PlantDescription) -> ImportedLog:
         DatasetError: The first contradiction found (module docstring), in one line.
     """
     from hoflon_cli import __version__
-    from hoflon_cli.data.generate import SCHEMA_VERSION
-    from hoflon_cli.data.io import validate_dataset
-    from hoflon_cli.plants.description import progress_proximity_reward
-    from hoflon_cli.policies.base import bound_hold_mask
+    from hoflon_cli.data.io import DATASET_SCHEMA_VERSION, validate_dataset
 
-    spec = description.spec()
+    definition = description.definition()
+    spec = definition.spec
     log, reward_rule = description.log, description.reward
     needed = [(s.tag, f"signal {s.name}") for s in description.signals]
     if log.episode:
@@ -398,8 +391,7 @@ def import_described(raw: RawLog, description: PlantDescription) -> ImportedLog:
     scaled = {s.name: s.signal().to_scaled(physical[s.name]) for s in description.signals}
     obs = np.column_stack([scaled[n] for n in spec.observation_names])
     actions = np.column_stack([scaled[n] for n in spec.action_names])
-    features = description.loop_features(1)
-    hold_never = description.integrators.hold == "never"
+    features = definition.loop_features(1)
     pieces = []
     meta_episodes = []
     for run, (name, start, end) in enumerate(episodes):
@@ -410,22 +402,11 @@ def import_described(raw: RawLog, description: PlantDescription) -> ImportedLog:
         for k in range(n_steps):
             row = start + k
             e = features.errors(obs[row : row + 1])
-            hold = None if hold_never else bound_hold_mask(actions[row : row + 1], spec)
-            features.advance(e, hold)
+            features.advance(e, features.hold_mask(actions[row : row + 1]))
             errors[k], integrators[k] = e[0], features.integrators[0]
         if logged_reward is None:
-            reward = progress_proximity_reward(
-                errors,
-                actions[start:end],
-                alpha=reward_rule.alpha,
-                sigma=reward_rule.sigma,
-                beta=reward_rule.beta,
-                move_penalty=reward_rule.move_penalty,
-                error_weights=np.array(reward_rule.error_weights)
-                if reward_rule.error_weights
-                else None,
-                initial_metric=reward_rule.initial_metric,
-            )
+            assert definition.reward is not None  # a computed reward unless the log carries one
+            reward = definition.reward.episode(errors, actions[start:end])
         else:
             reward = logged_reward[start:end]
         steps = np.arange(n_steps)
@@ -449,7 +430,7 @@ def import_described(raw: RawLog, description: PlantDescription) -> ImportedLog:
         )
     frame = validate_dataset(pd.concat(pieces, ignore_index=True), spec, source=raw.source)
     metadata = {
-        "schema_version": SCHEMA_VERSION,
+        "schema_version": DATASET_SCHEMA_VERSION,
         "hoflon_version": __version__,
         "plant_id": spec.id,
         "plant_version": spec.version,
@@ -464,32 +445,31 @@ def import_described(raw: RawLog, description: PlantDescription) -> ImportedLog:
     return ImportedLog(frame, spec, metadata, description, meta_episodes, units)
 
 
-def import_authors(raw: RawLog, plant: str) -> ImportedLog:
-    """Read the authors' CSV layout of a built-in plant ("poly"/"paper"; SPEC 2.5 / 3.5).
+def import_authors(raw: RawLog, plant: PlantDefinition) -> ImportedLog:
+    """Read the authors' CSV layout of a built-in plant (its ``authors_layout``).
 
-    The poly file's monomer column ``A`` becomes ``M``; an unnamed leading index column is
-    dropped; integral-valued float ``run_id``/``step`` become integers. Then the frame is
-    checked like any dataset file.
+    The layout's renames apply (the poly file's monomer column ``A`` becomes ``M``); an unnamed
+    leading index column is dropped; integral-valued float ``run_id``/``step`` become integers.
+    Then the frame is checked like any dataset file.
 
     Raises:
         DatasetError: Missing/unexpected columns, non-numbers, NaN, non-contiguous runs.
     """
     from hoflon_cli import __version__
-    from hoflon_cli.data.generate import SCHEMA_VERSION
-    from hoflon_cli.data.io import validate_dataset
-    from hoflon_cli.plants.registry import canonical_name, get_plant_spec
+    from hoflon_cli.data.io import DATASET_SCHEMA_VERSION, validate_dataset
 
-    short = canonical_name(plant)
-    spec = get_plant_spec(short)
-    frame = raw.frame.rename(columns=AUTHORS_RENAMES[short])
+    spec, layout = plant.spec, plant.authors_layout
+    if layout is None:
+        raise DatasetError(f"plant {plant.id} has no authors' log layout")
+    frame = raw.frame.rename(columns=dict(layout.renames))
     unnamed = [c for c in frame.columns if str(c) == "" or str(c).startswith("Unnamed")]
     frame = frame.drop(columns=unnamed)
     raw = dataclasses.replace(raw, frame=frame)
     missing = [c for c in spec.columns if c not in frame.columns]
     if missing:
         raise DatasetError(
-            f"{raw.source} has no column '{missing[0]}' (the authors' {short} layout, SPEC "
-            f"{'2.5' if short == 'poly' else '3.5'}: {', '.join(spec.columns)})"
+            f"{raw.source} has no column '{missing[0]}' (the authors' {plant.short} layout: "
+            f"{', '.join(spec.columns)})"
         )
     out = {}
     for name in frame.columns:
@@ -513,53 +493,24 @@ def import_authors(raw: RawLog, plant: str) -> ImportedLog:
         for r in np.unique(runs)
     ]
     metadata = {
-        "schema_version": SCHEMA_VERSION,
+        "schema_version": DATASET_SCHEMA_VERSION,
         "hoflon_version": __version__,
         "plant_id": spec.id,
         "plant_version": spec.version,
         "plant": spec.to_dict(),
         "n_runs": len(episodes),
         "policy": "imported",
-        "source": {"file": raw.source, "sha256": raw.sha256, "layout": f"authors-{short}"},
+        "source": {"file": raw.source, "sha256": raw.sha256, "layout": layout.name},
         "episodes": episodes,
     }
     return ImportedLog(checked, spec, metadata, None, episodes, {})
 
 
-def import_log(plant: PlantDescription | str, path: str | Path) -> ImportedLog:
-    """Read and validate a log: ``plant`` is a description, or "poly"/"paper" (authors' layout)."""
+def import_log(plant: PlantDescription | PlantDefinition, path: str | Path) -> ImportedLog:
+    """Read and validate a log: against a description, or in a built-in plant's authors' layout."""
+    from hoflon_cli.plants.definition import PlantDefinition
+
     raw = read_log(path)
-    if isinstance(plant, str):
+    if isinstance(plant, PlantDefinition):
         return import_authors(raw, plant)
     return import_described(raw, plant)
-
-
-def save_import(store: ArtifactStore, imported: ImportedLog) -> tuple[Artifact, dict[str, Any]]:
-    """Write an imported log as a dataset artifact (atomically); returns it and its metrics.
-
-    The manifest keeps the plant description (``extra["plant_description"]``) so that the
-    plant's name works as ``--plant`` afterwards.
-    """
-    from hoflon_cli.data.io import DATASET_FILE, write_dataset
-    from hoflon_cli.evaluate.metrics import episode_metrics, summarize
-    from hoflon_cli.plants.description import DESCRIPTION_KEY
-
-    spec = imported.spec
-    summary = summarize(episode_metrics(imported.frame, spec), spec)
-    metrics = {
-        "rows": int(len(imported.frame)),
-        "n_runs": int(imported.frame["run_id"].nunique()),
-        **{k: v.to_dict() for k, v in summary["metrics"].items()},
-        "best": summary["best"],
-    }
-    source = imported.metadata["source"]
-    config = {"plant": spec.id, "source": source["file"], "layout": source["layout"]}
-    with store.create(kind="dataset", plant=spec.id, config=config, seed=0, parents=[]) as writer:
-        write_dataset(imported.frame, imported.metadata, writer.path / DATASET_FILE)
-        writer.metrics.update(metrics)
-        writer.extra["plant_spec"] = spec.to_dict()
-        writer.extra["source"] = source
-        writer.extra["episodes"] = imported.episodes
-        if imported.description is not None:
-            writer.extra[DESCRIPTION_KEY] = imported.description.to_dict()
-    return writer.artifact, metrics

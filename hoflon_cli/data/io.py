@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -21,40 +20,21 @@ from hoflon_cli.errors import DatasetError
 
 if TYPE_CHECKING:
     from hoflon_cli.plants.base import PlantSpec
-    from hoflon_cli.store import Artifact, ArtifactStore
 
 __all__ = [
     "DATASET_SCHEMA_VERSION",
     "DATASET_FILE",
     "METADATA_KEY",
-    "LoadedDataset",
     "write_dataset",
     "read_dataset",
     "validate_dataset",
-    "load_dataset",
 ]
 
 DATASET_SCHEMA_VERSION = 1
+"""Version of the dataset layout (columns and metadata keys): written and checked here."""
 DATASET_FILE = "data.parquet"
 METADATA_KEY = b"hoflon"
 _INDEX_COLUMNS = ("run_id", "step")
-
-
-@dataclass(frozen=True)
-class LoadedDataset:
-    """A validated dataset and where it came from.
-
-    Attributes:
-        frame: One row per step, columns exactly the plant's ``spec.columns``.
-        metadata: The file's ``hoflon`` metadata (empty for foreign files without it).
-        artifact: The store artifact it was read from, or None for a plain file.
-        source: A human-readable description of the source (artifact id or file path).
-    """
-
-    frame: pd.DataFrame
-    metadata: dict[str, Any]
-    artifact: Artifact | None
-    source: str
 
 
 def write_dataset(frame: pd.DataFrame, metadata: dict[str, Any], path: Path) -> None:
@@ -228,25 +208,3 @@ def _check_contiguity(run_id: np.ndarray, step: np.ndarray, source: str) -> None
                 f"{source}: run {run} is not contiguous (step {int(steps[bad])} follows "
                 f"{int(steps[bad - 1])})"
             )
-
-
-def load_dataset(store: ArtifactStore, ref: str, spec: PlantSpec) -> LoadedDataset:
-    """Resolve ``--dataset``: a store reference (latest, vN, tag, id) or a ``.parquet`` path.
-
-    Raises:
-        DatasetError: for a bad file; StoreError/ArtifactError for a bad reference.
-    """
-    candidate = Path(ref)
-    if ref.endswith(".parquet") or (candidate.exists() and candidate.is_file()):
-        frame, metadata = read_dataset(candidate, spec)
-        return LoadedDataset(frame, metadata, None, str(candidate))
-    if ref == "latest" and store.latest("dataset", spec.id, verify=False) is None:
-        from hoflon_cli.errors import StoreError
-
-        raise StoreError(
-            f"no dataset for {spec.id} in {store.root} yet; run: hoflon generate-data "
-            f"--plant {spec.short} --runs 100"
-        )
-    artifact = store.resolve(ref, kind="dataset", plant=spec.id)
-    frame, metadata = read_dataset(artifact.file(DATASET_FILE), spec)
-    return LoadedDataset(frame, metadata, artifact, artifact.id)

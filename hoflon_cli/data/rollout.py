@@ -2,7 +2,7 @@
 
 Per step k: the policy sees y_k and returns a_k (its loop features then hold row k's errors and
 integrators), the plant pays r_k, integrates the interval and measures y_{k+1}. Reset follows
-the draw order of SPEC 2.3 / 3.3: plant initial state, then the policy's per-episode
+the draw order of docs/method.md §2.3 / §3.3: plant initial state, then the policy's per-episode
 parameters, then the first measurement.
 
 Every step is elementwise over episodes, so an episode's numbers do not depend on the batch it
@@ -26,18 +26,19 @@ import numpy as np
 
 from hoflon_cli.errors import PlantError
 from hoflon_cli.plants.base import Plant, PlantSpec
-from hoflon_cli.plants.registry import make_plant
+from hoflon_cli.plants.definition import PlantDefinition
+from hoflon_cli.plants.registry import get_plant
 from hoflon_cli.policies.base import Policy
 
 if TYPE_CHECKING:  # pragma: no cover
     import pandas as pd
 
-__all__ = ["Trajectories", "run_episodes", "resolve_plant"]
+__all__ = ["Trajectories", "run_episodes", "simulator_for"]
 
 
 @dataclass
 class Trajectories:
-    """N episodes of K steps; row k of every array is dataset row k (SPEC 1)."""
+    """N episodes of K steps; row k of every array is dataset row k (docs/method.md §1)."""
 
     spec: PlantSpec
     """The plant's spec (column names, units)."""
@@ -113,13 +114,17 @@ class Trajectories:
         return pd.DataFrame(self.columns(run_ids))
 
 
-def resolve_plant(
-    plant: str | PlantSpec | Plant,
+def simulator_for(
+    plant: str | PlantDefinition | Plant,
     *,
     n_steps: int | None = None,
     plant_params: dict[str, Any] | None = None,
 ) -> Plant:
-    """A plant instance from a name, spec or instance (params/n_steps applied)."""
+    """A simulator from a plant definition (or its name) or an instance (params/n_steps applied).
+
+    Raises:
+        PlantError: An unknown plant or parameter, or a plant without a simulator.
+    """
     if isinstance(plant, Plant):
         if plant_params:
             raise PlantError("plant_params cannot be combined with a plant instance")
@@ -129,11 +134,11 @@ def resolve_plant(
             if plant.n_steps < 1:
                 raise PlantError(f"n_steps must be at least 1 (got {plant.n_steps})")
         return plant
-    return make_plant(plant, n_steps=n_steps, **(plant_params or {}))
+    return get_plant(plant).make_simulator(n_steps=n_steps, **(plant_params or {}))
 
 
 def run_episodes(
-    spec: str | PlantSpec | Plant,
+    plant: str | PlantDefinition | Plant,
     policy: Policy,
     rngs: Sequence[np.random.Generator],
     *,
@@ -144,9 +149,9 @@ def run_episodes(
     """Run ``len(rngs)`` closed-loop episodes in lockstep, one generator per episode.
 
     Args:
-        spec: plant name, spec or instance.
+        plant: plant definition (or its name) or simulator instance.
         policy: a batched :class:`~hoflon_cli.policies.base.Policy`.
-        rngs: one generator per episode; the plant and the policy draw from it in SPEC order.
+        rngs: one generator per episode; the plant and the policy draw from it in docs/method.md order.
         n_steps: override the episode length.
         plant_params: overrides of the plant's params dataclass.
         on_step: called with k after every step (progress).
@@ -154,11 +159,11 @@ def run_episodes(
     Returns:
         The episodes' :class:`Trajectories`.
     """
-    plant = resolve_plant(spec, n_steps=n_steps, plant_params=plant_params)
+    sim = simulator_for(plant, n_steps=n_steps, plant_params=plant_params)
     rngs = list(rngs)
-    batch = plant.batch(rngs)
-    n, k_max = batch.n, plant.n_steps
-    pspec = plant.spec
+    batch = sim.batch(rngs)
+    n, k_max = batch.n, sim.n_steps
+    pspec = sim.spec
 
     states = batch.reset_state()
     policy.reset(rngs)
@@ -176,7 +181,7 @@ def run_episodes(
         out_obs[:, k] = obs
         out_state[:, k] = batch.x
         if wants_state:
-            policy.observe_state(batch.x.copy(), plant)  # type: ignore[attr-defined]
+            policy.observe_state(batch.x.copy(), sim)  # type: ignore[attr-defined]
         actions = np.asarray(policy.act(obs), dtype=float)
         out_err[:, k] = policy.features.last_errors
         out_int[:, k] = policy.features.integrators

@@ -1,1 +1,1 @@
-"""hoflon_cli.evaluate: per-episode metrics and their summaries."""
+"""Evaluation: episode metrics, closed-loop evaluation episodes and shadow replays of logs."""

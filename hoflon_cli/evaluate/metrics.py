@@ -1,4 +1,4 @@
-"""Per-episode metrics and summaries shared by generate-data, control and report (SPEC 7).
+"""Per-episode metrics and summaries shared by generate-data, control and report (docs/method.md §7).
 
 Per episode: the RMSE of each scaled tracking error over all steps, the cumulative
 (undiscounted) reward, and the total move Σ|Δu| (summed over steps and action dimensions,

@@ -1,4 +1,4 @@
-"""Adversarial autoencoder: the data-manifold term φ_lat of HOFLON (SPEC 5.2).
+"""Adversarial autoencoder: the data-manifold term φ_lat of HOFLON (docs/method.md §5.2).
 
 Features are min-max scaled to [−1, 1] with a scaler fitted on the training runs (all but the
 last runs of the dataset). The default ("code") variant, as the authors ran it:
@@ -15,11 +15,14 @@ The "paper" variant: encoder in→64→32→4 with batch-norm and LeakyReLU(0.1)
 L_D = E[D(enc(x))] − E[D(z)] + λ·E[(‖∇D(ẑ)‖₂ − 1)²], ẑ = εz + (1−ε)enc(x); L_G = −E[D(enc(x))].
 
 φ_lat(x) = mean over features of the squared reconstruction error, in the [−1, 1] scaled space
-or in the dataset's own feature units ("raw"); SPEC 6 uses raw for poly, scaled for paper.
+or in the dataset's own feature units ("raw"); docs/method.md §6 uses raw for poly, scaled for paper.
 
 Everything random (initial weights, shuffling, prior samples, interpolation) draws from one
 local ``torch.Generator`` seeded by ``random_state``, and training runs with a fixed thread
 count and deterministic algorithms, so a seed gives identical weights on a CPU.
+
+This module is long because the model, its three losses, its training loop and its file
+format (weights, scaler and model.json, checked on load) are one unit.
 """
 
 from __future__ import annotations
@@ -40,13 +43,15 @@ from hoflon_cli.config import config_from_dict, config_to_dict, require
 from hoflon_cli.errors import ArtifactError, DatasetError
 from hoflon_cli.learn.critic import Progress, check_holdout
 from hoflon_cli.learn.features import (
-    MinMaxScaler,
     as_matrix,
     check_model_identity,
     feature_matrix,
     library_versions,
+    minmax_scaler,
     read_model_json,
     saving,
+    scaler_from_dict,
+    scaler_to_dict,
     split_runs,
     write_model_json,
 )
@@ -314,7 +319,7 @@ class AdversarialAutoencoder:
         cfg = self.config
         train = as_matrix(X, self.features)
         val = as_matrix(validation, self.features) if validation is not None else None
-        self.scaler_ = MinMaxScaler((-1.0, 1.0)).fit(
+        self.scaler_ = minmax_scaler((-1.0, 1.0)).fit(
             train if val is None else np.vstack([train, val])
         )
         self.architecture_ = architecture(cfg.variant, len(self.features), cfg.latent_dim)
@@ -507,7 +512,9 @@ class AdversarialAutoencoder:
         with saving(weights, RuntimeError):  # torch reports a refused write as RuntimeError
             torch.save(self.networks_.state_dict(), weights)
         scaler = directory / "scaler.json"
-        scaler.write_text(json.dumps(self.scaler_.to_dict(), indent=2) + "\n", encoding="utf-8")
+        scaler.write_text(
+            json.dumps(scaler_to_dict(self.scaler_), indent=2) + "\n", encoding="utf-8"
+        )
         meta = {
             "kind": self.kind,
             "plant": self.plant_id,
@@ -551,10 +558,8 @@ class AdversarialAutoencoder:
         except (OSError, RuntimeError, EOFError, pickle.UnpicklingError):
             raise ArtifactError(f"'{weights}' is not a readable torch state_dict") from None
         try:
-            scaler = MinMaxScaler.from_dict(
-                json.loads((directory / "scaler.json").read_text("utf-8"))
-            )
-        except (OSError, ValueError, KeyError, TypeError):
+            scaler = scaler_from_dict(json.loads((directory / "scaler.json").read_text("utf-8")))
+        except (OSError, ValueError, KeyError, TypeError, ArtifactError):
             raise ArtifactError(f"'{directory / 'scaler.json'}' is missing or invalid") from None
         networks = _build_networks(meta["architecture"])
         try:

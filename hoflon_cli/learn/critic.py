@@ -1,4 +1,4 @@
-"""The Q-critic: an XGBoost regressor of the discounted Monte-Carlo return (SPEC 5.1).
+"""The Q-critic: an XGBoost regressor of the discounted Monte-Carlo return (docs/method.md §5.1).
 
 Q̂(s, e, I, a) ≈ G_k = Σ_{j=0}^{H−1−k} γ^j r_{k+j}, truncated at the run's end. Features are the
 plant's ``critic_features`` in that order (poly 11, paper 14). Quality is reported as R² on
@@ -370,7 +370,7 @@ def train_critic(
     """Fit the Q-critic on all but the last runs and score it on the held-out runs.
 
     Args:
-        frame: A dataset (SPEC 2.5 / 3.5 columns), rows grouped by run in step order.
+        frame: A dataset (docs/method.md §2.5 / §3.5 columns), rows grouped by run in step order.
         spec: The plant spec (``id`` and ``critic_features`` are read).
         config: Critic settings (defaults: :class:`CriticConfig`).
         seed: XGBoost seed.

@@ -25,8 +25,8 @@ from hoflon_cli.errors import ArtifactError, DatasetError
 __all__ = [
     "PlantLike",
     "RunSplit",
-    "MinMaxScaler",
-    "StandardScaler",
+    "minmax_scaler",
+    "scaler_to_dict",
     "scaler_from_dict",
     "feature_matrix",
     "split_runs",
@@ -146,115 +146,65 @@ def split_runs(
 
 
 def r2_score(y_true: np.ndarray, y_pred: np.ndarray) -> float:
-    """Coefficient of determination R² = 1 − Σ(y − ŷ)² / Σ(y − ȳ)² (NaN for constant y)."""
-    y_true = np.asarray(y_true, dtype=np.float64)
-    y_pred = np.asarray(y_pred, dtype=np.float64)
-    total = float(np.sum((y_true - y_true.mean()) ** 2))
-    if total == 0.0:
-        return float("nan")
-    return 1.0 - float(np.sum((y_true - y_pred) ** 2)) / total
+    """Coefficient of determination R² = 1 − Σ(y − ŷ)² / Σ(y − ȳ)² (NaN for constant y).
+
+    scikit-learn's ``r2_score`` without its finite fallback (a constant target has no R²).
+    """
+    from sklearn.metrics import r2_score as sklearn_r2
+
+    with np.errstate(divide="ignore", invalid="ignore"):  # a constant target: NaN, silently
+        value = sklearn_r2(np.asarray(y_true, float), np.asarray(y_pred, float), force_finite=False)
+    return float(value) if np.isfinite(value) else float("nan")
 
 
 # ------------------------------------------------------------------------------------- scalers
 
 
-class MinMaxScaler:
-    """Affine map of each feature from its [min, max] on the fitting data to [low, high].
+def minmax_scaler(feature_range: tuple[float, float] = (-1.0, 1.0)) -> Any:
+    """An unfitted scikit-learn ``MinMaxScaler``: x_s = low + (x − min)·(high − low)/(max − min).
 
-    x_s = low + (x − min)·(high − low)/(max − min); a constant feature maps to the middle.
+    A constant feature maps to ``low`` (scikit-learn treats a zero range as 1).
     """
+    from sklearn.preprocessing import MinMaxScaler
 
-    kind = "minmax"
-
-    def __init__(self, feature_range: tuple[float, float] = (-1.0, 1.0)) -> None:
-        self.feature_range = feature_range
-
-    def fit(self, X: np.ndarray) -> MinMaxScaler:
-        X = np.asarray(X, dtype=np.float64)
-        self.data_min_ = X.min(axis=0)
-        self.data_max_ = X.max(axis=0)
-        return self
-
-    def _coefficients(self) -> tuple[np.ndarray, np.ndarray]:
-        if not hasattr(self, "data_min_"):
-            raise RuntimeError("MinMaxScaler is not fitted")
-        low, high = self.feature_range
-        span = self.data_max_ - self.data_min_
-        constant = span == 0
-        scale = np.where(constant, 1.0, (high - low) / np.where(constant, 1.0, span))
-        # constant features map to the middle of the range
-        offset = np.where(constant, (low + high) / 2 - self.data_min_, low - self.data_min_ * scale)
-        return scale, offset
-
-    def transform(self, X: np.ndarray) -> np.ndarray:
-        scale, offset = self._coefficients()
-        return np.asarray(X, dtype=np.float64) * scale + offset
-
-    def inverse_transform(self, X_scaled: np.ndarray) -> np.ndarray:
-        scale, offset = self._coefficients()
-        return (np.asarray(X_scaled, dtype=np.float64) - offset) / scale
-
-    @property
-    def scale_(self) -> np.ndarray:
-        """d x_s / d x per feature (raw-space errors = scaled-space errors / scale_)."""
-        return self._coefficients()[0]
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "kind": self.kind,
-            "feature_range": list(self.feature_range),
-            "data_min": self.data_min_.tolist(),
-            "data_max": self.data_max_.tolist(),
-        }
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> MinMaxScaler:
-        scaler = cls(tuple(data["feature_range"]))  # type: ignore[arg-type]
-        scaler.data_min_ = np.asarray(data["data_min"], dtype=np.float64)
-        scaler.data_max_ = np.asarray(data["data_max"], dtype=np.float64)
-        return scaler
+    return MinMaxScaler(feature_range=feature_range)
 
 
-class StandardScaler:
-    """x_s = (x − mean)/std per feature (std 0 is treated as 1)."""
-
-    kind = "standard"
-
-    def fit(self, X: np.ndarray) -> StandardScaler:
-        X = np.asarray(X, dtype=np.float64)
-        self.mean_ = X.mean(axis=0)
-        std = X.std(axis=0)
-        self.std_ = np.where(std == 0, 1.0, std)
-        return self
-
-    def transform(self, X: np.ndarray) -> np.ndarray:
-        if not hasattr(self, "mean_"):
-            raise RuntimeError("StandardScaler is not fitted")
-        return (np.asarray(X, dtype=np.float64) - self.mean_) / self.std_
-
-    def inverse_transform(self, X_scaled: np.ndarray) -> np.ndarray:
-        if not hasattr(self, "mean_"):
-            raise RuntimeError("StandardScaler is not fitted")
-        return np.asarray(X_scaled, dtype=np.float64) * self.std_ + self.mean_
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"kind": self.kind, "mean": self.mean_.tolist(), "std": self.std_.tolist()}
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> StandardScaler:
-        scaler = cls()
-        scaler.mean_ = np.asarray(data["mean"], dtype=np.float64)
-        scaler.std_ = np.asarray(data["std"], dtype=np.float64)
-        return scaler
+def scaler_to_dict(scaler: Any) -> dict[str, Any]:
+    """A fitted ``MinMaxScaler`` as JSON (its range and the per-feature min and max it saw)."""
+    return {
+        "kind": "minmax",
+        "feature_range": [float(v) for v in scaler.feature_range],
+        "data_min": scaler.data_min_.tolist(),
+        "data_max": scaler.data_max_.tolist(),
+    }
 
 
-def scaler_from_dict(data: dict[str, Any]) -> MinMaxScaler | StandardScaler:
-    """Rebuild a scaler written by ``to_dict`` (dispatch on its ``kind``)."""
-    if data.get("kind") == MinMaxScaler.kind:
-        return MinMaxScaler.from_dict(data)
-    if data.get("kind") == StandardScaler.kind:
-        return StandardScaler.from_dict(data)
-    raise ArtifactError(f"unknown scaler kind {data.get('kind')!r}")
+def scaler_from_dict(data: dict[str, Any]) -> Any:
+    """Rebuild a fitted ``MinMaxScaler`` from :func:`scaler_to_dict` output.
+
+    Fitting on the two rows (min, max) restores exactly the coefficients of the original fit.
+
+    Raises:
+        ArtifactError: Not a min-max scaler, or malformed.
+    """
+    if not isinstance(data, dict):
+        raise ArtifactError(f"malformed scaler: expected a JSON object, got {type(data).__name__}")
+    if data.get("kind") != "minmax":
+        raise ArtifactError(f"unknown scaler kind {data.get('kind')!r}")
+    try:
+        low = np.asarray(data["data_min"], dtype=np.float64)
+        high = np.asarray(data["data_max"], dtype=np.float64)
+        feature_range = tuple(float(v) for v in data["feature_range"])
+    except (KeyError, TypeError, ValueError) as err:
+        raise ArtifactError(f"malformed scaler ({type(err).__name__}: {err})") from None
+    if low.shape != high.shape or low.ndim != 1 or low.size == 0:
+        raise ArtifactError("malformed scaler: data_min and data_max need one non-empty shape")
+    if not (np.isfinite(low).all() and np.isfinite(high).all() and (low <= high).all()):
+        raise ArtifactError("malformed scaler: data_min and data_max must be finite, min <= max")
+    if len(feature_range) != 2 or not feature_range[0] < feature_range[1]:
+        raise ArtifactError(f"malformed scaler: feature_range {list(feature_range)}")
+    return minmax_scaler(feature_range).fit(np.vstack([low, high]))  # type: ignore[arg-type]
 
 
 # ------------------------------------------------------------------------------- model files

@@ -1,4 +1,4 @@
-"""XGBoost implicit Q-learning (IQL) baseline, as in the paper (SPEC 5.3).
+"""XGBoost implicit Q-learning (IQL) baseline, as in the paper (docs/method.md §5.3).
 
 With states s (the plant's ``state_features``), actions a and rewards r on the training runs:
 

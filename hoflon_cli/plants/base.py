@@ -11,7 +11,7 @@ A :class:`Plant` offers two views of the same simulator:
   operation in it is elementwise over episodes (no shared step size, no shared reductions), so
   one episode's numbers are bit-identical whether it runs alone or in a batch of any size.
 
-Reset is split in two so that a rollout can honour the draw order of SPEC 2.3 / 3.3: first
+Reset is split in two so that a rollout can honour the draw order of docs/method.md §2.3 / §3.3: first
 :meth:`EpisodeBatch.reset_state` draws the initial state (paper machine: ``x0``), then a policy
 draws its per-episode parameters from the same generators, then :meth:`EpisodeBatch.observe`
 draws the first measurement noise.
@@ -117,11 +117,11 @@ class PlantSpec:
     integrators: tuple[str, ...] = ()
     """Integrator column names, one per action (integrator i drives action i)."""
     columns: tuple[str, ...] = ()
-    """Full dataset column order (SPEC 2.5 / 3.5)."""
+    """Full dataset column order (docs/method.md §2.5 / §3.5)."""
     critic_features: tuple[str, ...] = ()
-    """Q-critic feature order (SPEC 5.1)."""
+    """Q-critic feature order (docs/method.md §5.1)."""
     aae_features: tuple[str, ...] = ()
-    """Default adversarial-autoencoder features (SPEC 5.2)."""
+    """Default adversarial-autoencoder features (docs/method.md §5.2)."""
     aae_features_with_integrators: tuple[str, ...] = ()
     """AAE features including the integrators (the paper's table)."""
     state_features: tuple[str, ...] = ()
@@ -251,11 +251,18 @@ class Plant(abc.ABC):
     def transition(self, x: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """(n, n_x) true states one step later, actions (scaled) held constant."""
 
+    @property
     @abc.abstractmethod
-    def metric(self, observations: np.ndarray) -> np.ndarray:
-        """(n,) tracking metric of scaled measurements (poly e_k, paper m_k)."""
+    def reward_function(self) -> Any:
+        """The plant's :class:`~hoflon_cli.plants.reward.ProgressProximityReward` (its params)."""
 
-    @abc.abstractmethod
+    def metric(self, observations: np.ndarray) -> np.ndarray:
+        """(n,) tracking metric m_k of scaled measurements (errors ``setpoint − y``)."""
+        spec = self.spec
+        tracked = [spec.observation_names.index(name) for name in spec.tracked]
+        errors = np.asarray(spec.setpoint) - np.asarray(observations)[:, tracked]
+        return self.reward_function.metric(errors)
+
     def reward(
         self,
         metric: np.ndarray,
@@ -267,6 +274,8 @@ class Plant(abc.ABC):
 
         ``prev_metric``/``prev_actions`` are None at k = 0.
         """
+        du = None if prev_actions is None else actions - prev_actions
+        return self.reward_function(metric, prev_metric, du)
 
     def state_to_observation(self, x: np.ndarray) -> np.ndarray:
         """(n, n_obs) noise-free scaled measurement of true states ``x``."""

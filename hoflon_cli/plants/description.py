@@ -3,8 +3,9 @@
 A description names the plant's signals (units, bounds, roles), the reward, the integrator
 rule, the sampling period and how episodes are delimited in the log. It becomes a
 :class:`~hoflon_cli.plants.base.PlantSpec` — the object every offline learner and the
-controller consume — plus the :class:`DescribedLoopFeatures` that build its error and
-integrator columns, so a described plant is trained and advised exactly like a built-in one.
+controller consume — inside a :class:`~hoflon_cli.plants.definition.PlantDefinition` (without a
+simulator) whose loop rule builds its error and integrator columns, so a described plant is
+trained and advised exactly like a built-in one.
 
 Layout (every key but the ``[plant]`` name, ``dt_seconds`` and the signals has a default)::
 
@@ -59,6 +60,9 @@ Layout (every key but the ``[plant]`` name, ``dt_seconds`` and the signals has a
 Default scaling: a manipulated signal maps [low, high] to [0, 1]; a controlled one is scaled
 by its set-point (scaled set-point 1) unless the set-point is 0; others are left as logged.
 Errors are ``setpoint − measurement`` in scaled units, named ``err_<name>``.
+
+This module is long because a description's dataclasses and the parser that checks every key
+of the TOML file (one line per problem) are one schema and change together.
 """
 
 from __future__ import annotations
@@ -71,11 +75,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from hoflon_cli.errors import PlantError
 from hoflon_cli.plants.base import PlantSpec, Signal
-from hoflon_cli.policies.base import LoopFeatures
+from hoflon_cli.plants.definition import PlantDefinition
+from hoflon_cli.plants.loops import LoopRule
+from hoflon_cli.plants.reward import ProgressProximityReward
 
 __all__ = [
     "ROLES",
@@ -84,15 +88,11 @@ __all__ = [
     "IntegratorRule",
     "LogLayout",
     "PlantDescription",
-    "DescribedLoopFeatures",
     "parse_description",
     "load_description",
-    "progress_proximity_reward",
+    "description_from_manifest",
     "PLANT_CONTROL_KEYS",
     "DESCRIPTION_KEY",
-    "resolve_description",
-    "resolve_plant",
-    "loop_features_for",
 ]
 
 ROLES = ("controlled", "manipulated", "measured")
@@ -164,7 +164,7 @@ class RewardDescription:
     """How row k's reward is obtained."""
 
     form: str = "progress-proximity"
-    """"progress-proximity" (computed, see :func:`progress_proximity_reward`) or "column"."""
+    """"progress-proximity" (computed, see :class:`ProgressProximityReward`) or "column"."""
     column: str = ""
     """Log column holding the reward (form "column")."""
     alpha: float = 50.0
@@ -327,9 +327,40 @@ class PlantDescription:
             derived=tuple(derived),
         )
 
-    def loop_features(self, n: int = 1) -> DescribedLoopFeatures:
-        """The plant's error/integrator builder for ``n`` episodes."""
-        return DescribedLoopFeatures(self, n)
+    @property
+    def loop_rule(self) -> LoopRule:
+        """The integrator rule of the plant's loop features."""
+        return LoopRule(
+            loop_map=self.loop_map,
+            increment=self.increment,
+            divisor=float(self.integrators.divisor),
+            hold=self.integrators.hold,  # type: ignore[arg-type]
+        )
+
+    @property
+    def reward_function(self) -> ProgressProximityReward | None:
+        """The computed reward (None when the log carries its own reward column)."""
+        rw = self.reward
+        if rw.form == "column":
+            return None
+        return ProgressProximityReward(
+            alpha=rw.alpha,
+            sigma=rw.sigma,
+            beta=rw.beta,
+            move_weights=(rw.move_penalty,),
+            error_weights=rw.error_weights,
+            initial_metric=rw.initial_metric,
+        )
+
+    def definition(self) -> PlantDefinition:
+        """The plant's definition: spec, loop rule, reward and defaults; no simulator."""
+        return PlantDefinition(
+            spec=self.spec(),
+            loops=self.loop_rule,
+            reward=self.reward_function,
+            config_tables=self.config_tables,
+            source=self.source,
+        )
 
     def config_tables(self) -> dict[str, Any]:
         """Defaults for ``load_config``: the ``defaults`` plant's tables, then this file's.
@@ -338,9 +369,9 @@ class PlantDescription:
         overlays) are inherited, without its plant-shaped [control] keys
         (:data:`PLANT_CONTROL_KEYS`).
         """
-        from hoflon_cli.config import package_defaults
+        from hoflon_cli.plants.registry import get_plant
 
-        package = package_defaults(self.defaults)
+        package = get_plant(self.defaults).config_tables()
         sections = _CONFIG_SECTIONS[:-1]  # the offline learners' and the controller's tables
         base = {k: copy.deepcopy(v) for k, v in package.items() if k in sections}
         profiles = package.get("profiles", {})
@@ -387,65 +418,6 @@ class PlantDescription:
             "features": {"aae": self.aae_features},
             **copy.deepcopy(dict(self.config)),
         }
-
-
-class DescribedLoopFeatures(LoopFeatures):
-    """Errors and integrators of a described plant (the built-ins' ``LoopFeatures`` contract).
-
-    After ``advance(errors, hold)`` at step k, :attr:`last_errors` and :attr:`integrators` are
-    row k's error and integrator columns. Integrator i sums ``errors[:, loop_map[i]]·increment``
-    unless held; the column is ``integral / divisor``.
-    """
-
-    def __init__(self, description: PlantDescription, n: int = 1) -> None:
-        # instance attributes in place of the built-ins' class attributes
-        self.spec = description.spec()
-        self.loop_map = description.loop_map
-        self.increment = description.increment
-        self.dataset_divisor = float(description.integrators.divisor)
-        super().__init__(n)
-
-
-def progress_proximity_reward(
-    errors: np.ndarray,
-    actions: np.ndarray,
-    *,
-    alpha: float,
-    sigma: float,
-    beta: float,
-    move_penalty: float = 0.0,
-    error_weights: np.ndarray | None = None,
-    initial_metric: float | None = None,
-) -> np.ndarray:
-    """Rewards of one episode, r_k = α(−m_k + exp(−m_k/σ²)) + β(m_{k−1} − m_k) − λ‖Δu_k‖².
-
-    m_k = Σ_i w_i·e_{i,k}² (scaled errors). At k = 0 the progress term uses ``initial_metric``
-    as m_{−1} (none if it is None) and Δu_0 = 0. This is SPEC 2.4 (poly: α 50, σ 0.05, β 5000,
-    m_{−1} = 1) and SPEC 3.4 (paper: α 10, σ 0.2, β 1, no progress term at k = 0).
-
-    Args:
-        errors: (n_steps, n_err) scaled errors of one episode.
-        actions: (n_steps, n_act) scaled actions of the episode.
-        alpha, sigma, beta, move_penalty: The weights.
-        error_weights: (n_err,) w_i (default all 1).
-        initial_metric: m_{−1}.
-
-    Returns:
-        (n_steps,) rewards.
-    """
-    errors = np.asarray(errors, dtype=np.float64)
-    weights = np.ones(errors.shape[1]) if error_weights is None else np.asarray(error_weights)
-    metric = np.zeros(len(errors))
-    for i in range(errors.shape[1]):  # summed in column order, as the simulators do
-        metric = metric + weights[i] * errors[:, i] * errors[:, i]
-    reward = alpha * (-metric + np.exp(-metric / sigma**2))
-    previous = np.r_[np.nan if initial_metric is None else initial_metric, metric[:-1]]
-    progress = np.where(np.isnan(previous), 0.0, previous - metric)
-    reward = reward + beta * progress
-    if move_penalty:
-        du = np.diff(np.asarray(actions, dtype=np.float64), axis=0, prepend=actions[:1])
-        reward = reward - move_penalty * np.sum(du * du, axis=1)
-    return reward
 
 
 # ---------------------------------------------------------------------------------- parsing
@@ -552,7 +524,7 @@ def parse_description(
     Raises:
         PlantError: One line naming the file, table and key of the first problem.
     """
-    from hoflon_cli.plants.registry import PLANTS, canonical_name
+    from hoflon_cli.plants.registry import REGISTRY
 
     if not isinstance(data, Mapping):
         raise PlantError(f"{source}: a plant description must be a TOML table")
@@ -563,16 +535,12 @@ def parse_description(
     name = plant.get("name", str, "")
     if not name or not _NAME.match(name):
         raise plant.fail("name", f"must be a kebab-case id like 'r101-reactor' (got {name!r})")
-    try:
-        canonical_name(name)
-    except PlantError:
-        pass
-    else:
+    if name in REGISTRY:
         raise plant.fail("name", f"'{name}' is a built-in plant; choose another name")
     dt = plant.get("dt_seconds", float)
     if dt is None or not dt > 0:
         raise plant.fail("dt_seconds", "is required and must be positive")
-    defaults = plant.choice("defaults", tuple(PLANTS), "poly")
+    defaults = plant.choice("defaults", REGISTRY.short_names(), "poly")
     horizon = plant.get("horizon", int, 1)
     version = plant.get("version", int, 1)
     if horizon < 1 or version < 1:
@@ -703,89 +671,15 @@ def load_description(path: str | Path) -> PlantDescription:
     return parse_description(data, source=Path(path).name)
 
 
-# --------------------------------------------------------------------------------- resolving
+# ------------------------------------------------------------------------------- storing
 
 DESCRIPTION_KEY = "plant_description"
 """Manifest ``extra`` key under which a dataset artifact keeps the description it was imported by."""
 
 
-def _stored_description(name: str, store_root: str | Path | None) -> PlantDescription | None:
-    """The description saved with the newest dataset of plant ``name`` in the store, if any."""
-    if store_root is None or not _NAME.match(name) or not Path(store_root).is_dir():
-        return None
-    from hoflon_cli.errors import StoreError
-    from hoflon_cli.store import ArtifactStore
-
-    try:
-        store = ArtifactStore(store_root, create=False)
-        newest = store.latest("dataset", name, verify=False)
-    except StoreError:
-        return None
-    if newest is None:
-        return None
-    data = newest.extra.get(DESCRIPTION_KEY)
+def description_from_manifest(extra: Mapping[str, Any], source: str) -> PlantDescription | None:
+    """The description a dataset artifact's manifest ``extra`` keeps, if any."""
+    data = extra.get(DESCRIPTION_KEY)
     if not isinstance(data, dict):
         return None
-    return parse_description(data, source=newest.id)
-
-
-def resolve_description(
-    name: str | Path, store_root: str | Path | None = None
-) -> PlantDescription | None:
-    """The description a ``--plant`` value names; None for a built-in plant.
-
-    ``name`` is a built-in plant name (None is returned), a path to a description ``.toml``,
-    the name of a plant imported into the store at ``store_root`` (the description saved with
-    its newest dataset), or a description registered earlier in this process. The description
-    found is registered (so ``get_plant_spec`` and ``load_config`` know it).
-
-    Raises:
-        PlantError: None of these; the message lists what ``--plant`` accepts.
-    """
-    from hoflon_cli.plants.registry import PLANT_NAMES, canonical_name, register_description
-
-    text = str(name).strip()
-    try:
-        canonical_name(text)
-    except PlantError:
-        pass
-    else:
-        return None
-    path = Path(text)
-    description: PlantDescription | None = None
-    if text.endswith(".toml") or path.is_file():
-        if not path.is_file():
-            raise PlantError(f"plant description '{text}' does not exist")
-        description = load_description(path)
-    else:
-        from hoflon_cli.plants.registry import described_plant
-
-        description = _stored_description(text, store_root) or described_plant(text)
-    if description is None:
-        raise PlantError(
-            f"unknown plant '{text}' (known: {', '.join(PLANT_NAMES)}, a plant description "
-            ".toml, or a plant imported with 'hoflon import-data')"
-        )
-    register_description(description)
-    return description
-
-
-def resolve_plant(name: str | Path | PlantSpec, store_root: str | Path | None = None) -> PlantSpec:
-    """The :class:`PlantSpec` of a ``--plant`` value (see :func:`resolve_description`)."""
-    from hoflon_cli.plants.registry import get_plant_spec
-
-    if isinstance(name, PlantSpec):
-        return name
-    description = resolve_description(name, store_root)
-    return get_plant_spec(str(name)) if description is None else description.spec()
-
-
-def loop_features_for(spec: PlantSpec, n: int = 1) -> LoopFeatures:
-    """The error/integrator builder of any plant: built-in or described (registered)."""
-    from hoflon_cli.plants.registry import described_plant
-    from hoflon_cli.policies.base import make_loop_features
-
-    description = described_plant(spec)
-    if description is not None:
-        return description.loop_features(n)
-    return make_loop_features(spec, n)
+    return parse_description(data, source=source)

@@ -47,10 +47,20 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from hoflon_cli.plants.base import Plant, PlantSpec, Signal, params_from_dict
+from hoflon_cli.plants.definition import (
+    AuthorsLayout,
+    LinearStateSpace,
+    PIBehaviour,
+    PlantDefinition,
+    ReferenceTable,
+)
+from hoflon_cli.plants.loops import LoopRule
+from hoflon_cli.plants.reward import ProgressProximityReward
 
 __all__ = [
     "PAPER_SPEC",
@@ -65,7 +75,9 @@ __all__ = [
     "U_NOMINAL_SCALED",
     "Y_NOMINAL",
     "GRADES",
-    "paper_reward",
+    "PAPER_PI",
+    "PAPER_REWARD_NOTE",
+    "PAPER",
 ]
 
 A_MATRIX = np.array(
@@ -214,7 +226,7 @@ PAPER_SPEC = PlantSpec(
 
 @dataclass(frozen=True)
 class PaperParams:
-    """Parameters of the paper-machine benchmark (defaults: SPEC 3)."""
+    """Parameters of the paper-machine benchmark (defaults: docs/method.md §3)."""
 
     x0_low: float = -0.1
     """Lower bound of the uniform initial deviation state."""
@@ -244,27 +256,6 @@ def _matvec(mat: np.ndarray, x: np.ndarray) -> np.ndarray:
     for j in range(mat.shape[1]):
         out = out + x[:, j : j + 1] * mat[:, j]
     return out
-
-
-def paper_reward(
-    m: np.ndarray,
-    m_prev: np.ndarray | None,
-    du: np.ndarray | None,
-    params: PaperParams,
-) -> np.ndarray:
-    """``r = alpha (-m + exp(-m / sigma^2)) + beta_p (m_prev - m) - lambda ||du||^2``.
-
-    ``m_prev``/``du`` None (k = 0) drop the progress and move terms.
-    """
-    r = params.alpha * (-m + np.exp(-m / (params.sigma * params.sigma)))
-    if m_prev is not None:
-        r = r + params.beta_p * (m_prev - m)
-    if du is not None and params.move_penalty != 0.0:
-        squares = du[:, 0] * du[:, 0]
-        for j in range(1, du.shape[1]):
-            squares = squares + du[:, j] * du[:, j]
-        r = r - params.move_penalty * squares
-    return r
 
 
 class PaperMachine(Plant):
@@ -302,18 +293,70 @@ class PaperMachine(Plant):
         u_phys = U_MIN + 0.5 * (U_MAX - U_MIN) * (actions + 1.0)
         return _matvec(A_MATRIX, x) + _matvec(B_MATRIX, u_phys - U_NOMINAL)
 
-    def metric(self, observations: np.ndarray) -> np.ndarray:
-        """``m_k = e1^2 + e2^2 + e3^2`` with ``e = Y_sp - y_s``."""
-        e = np.asarray(self.spec.setpoint) - observations
-        return e[:, 0] * e[:, 0] + e[:, 1] * e[:, 1] + e[:, 2] * e[:, 2]
+    @property
+    def reward_function(self) -> ProgressProximityReward:
+        """docs/method.md §3.4: alpha 10, sigma 0.2, beta_p 1, no progress term at k = 0."""
+        p = self.params
+        return ProgressProximityReward(
+            alpha=p.alpha, sigma=p.sigma, beta=p.beta_p, move_weights=(p.move_penalty,)
+        )
 
-    def reward(
-        self,
-        metric: np.ndarray,
-        prev_metric: np.ndarray | None,
-        actions: np.ndarray,
-        prev_actions: np.ndarray | None,
-    ) -> np.ndarray:
-        """SPEC 3.4 reward; see :func:`paper_reward`."""
-        du = None if prev_actions is None else actions - prev_actions
-        return paper_reward(metric, prev_metric, du, self.params)
+
+PAPER_PI = PIBehaviour(
+    law="saturation-sign",
+    gain_names=("Kp1", "Kp2", "Kp3", "Kp4", "Ki1", "Ki2", "Ki3", "Ki4"),
+    kp=(1.5, 0.1, 0.05, 0.1),
+    ki=(0.25, 0.05, 0.05, 0.01),
+    kp_bands=((0.3, 0.8), (0.5, 0.8), (0.7, 1.3), (0.9, 1.1)),
+    ki_bands=((0.08, 0.3), (0.1, 0.8), (0.9, 1.4), (1.0, 1.1)),
+    draw_order="kp-then-ki",
+    bias=tuple(float(v) for v in U_NOMINAL_SCALED),
+)
+"""The paper machine's four PI loops (docs/method.md §3.3): U1 <- e1, U2 <- e2, U3 <- e3,
+U4 <- e1, around the nominal inputs; per-run multipliers drawn 4 Kp, then 4 Ki."""
+
+PAPER_REWARD_NOTE = (
+    "The paper's cumulative-reward column for the paper machine repeats the polymerization "
+    "numbers digit for digit (10135 ± 1561, 10583 ± 86, 13044 ± 139), an editing error: with "
+    "this benchmark's reward historical PI runs score in the hundreds. Only its RMSEs are "
+    "quoted here; our reward figures stand alone."
+)
+"""Why the paper-machine reward column of the paper's Table 10 is not quoted."""
+
+
+def _config_tables() -> dict[str, Any]:
+    from hoflon_cli.config import package_defaults
+
+    return package_defaults("paper")
+
+
+def _linear_model(plant: Plant) -> LinearStateSpace:
+    return LinearStateSpace(
+        a=A_MATRIX, b=B_MATRIX, c=C_MATRIX, u_min=U_MIN, u_max=U_MAX,
+        u_nominal=U_NOMINAL, y_nominal=Y_NOMINAL,
+    )  # fmt: skip
+
+
+PAPER = PlantDefinition(
+    spec=PAPER_SPEC,
+    loops=LoopRule(loop_map=(0, 1, 2, 0), increment=1.0, divisor=1.0, hold="on-bound"),
+    reward=PaperMachine().reward_function,
+    simulator=PaperMachine.from_dict,
+    behaviour=PAPER_PI,
+    config_tables=_config_tables,
+    oracle_model=_linear_model,
+    reference=ReferenceTable(
+        rows={
+            "historical": {"rmse_e1": (0.119, 0.011), "rmse_e2": (0.378, 0.034),
+                           "rmse_e3": (0.253, 0.024), "cumulative_reward": None},
+            "iql": {"rmse_e1": (0.121, 0.002), "rmse_e2": (0.380, 0.007),
+                    "rmse_e3": (0.300, 0.005), "cumulative_reward": None},
+            "hoflon": {"rmse_e1": (0.165, 0.026), "rmse_e2": (0.338, 0.029),
+                       "rmse_e3": (0.194, 0.039), "cumulative_reward": None},
+        },
+        note=PAPER_REWARD_NOTE,
+    ),
+    authors_layout=AuthorsLayout(name="authors-paper", renames={}, reference="docs/method.md §3.5"),
+    aliases=("paper",),
+)  # fmt: skip
+"""The paper-machine grade change A -> D."""

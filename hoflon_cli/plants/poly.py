@@ -55,6 +55,10 @@ Episode End:
 
 Version History:
     * v1: initial version (UA = 550 W/K, T_c in [280, 400] K as in the authors' code).
+
+This module is long because it keeps the CSTR in one place: its equations (for NumPy and
+CasADi), the specialised stiff integrator, the spec, the simulator, the oracle's model and the
+plant definition; a change to the physics is a change to this file (and to the plant's version).
 """
 
 from __future__ import annotations
@@ -67,6 +71,14 @@ import numpy as np
 
 from hoflon_cli.errors import PlantError
 from hoflon_cli.plants.base import Plant, PlantSpec, Signal, params_from_dict
+from hoflon_cli.plants.definition import (
+    AuthorsLayout,
+    PIBehaviour,
+    PlantDefinition,
+    ReferenceTable,
+)
+from hoflon_cli.plants.loops import LoopRule
+from hoflon_cli.plants.reward import ProgressProximityReward
 
 __all__ = [
     "POLY_SPEC",
@@ -81,7 +93,9 @@ __all__ = [
     "initial_state",
     "actions_to_physical",
     "integrate_interval",
-    "poly_reward",
+    "CSTRCollocation",
+    "POLY_PI",
+    "POLY",
 ]
 
 STATE_SCALE = np.array([100.0, 100.0, 100.0, 100.0, 350.0])
@@ -151,7 +165,7 @@ POLY_SPEC = PlantSpec(
 
 @dataclass(frozen=True)
 class PolyParams:
-    """Physics, noise, reward and integrator parameters (defaults: SPEC 2)."""
+    """Physics, noise, reward and integrator parameters (defaults: docs/method.md §2)."""
 
     gas_constant: float = 8.314
     """R_g [J/mol/K]."""
@@ -334,20 +348,6 @@ def initial_state(params: PolyParams) -> np.ndarray:
     m0 = params.monomer_feed * params.density / (params.monomer_feed + params.solvent_feed)
     x = np.array([m0, 0.0, 0.0, 0.0, params.initial_temperature])
     return x / STATE_SCALE
-
-
-def poly_reward(
-    e: np.ndarray,
-    e_prev: np.ndarray,
-    du: np.ndarray | None,
-    params: PolyParams,
-) -> np.ndarray:
-    """``r = alpha (-e + exp(-e / sigma^2)) + beta_p (e_prev - e) - lambda_I du_I^2 - lambda_Tc du_Tc^2``."""
-    r = params.alpha * (-e + np.exp(-e / (params.sigma * params.sigma)))
-    r = r + params.beta_p * (e_prev - e)
-    if du is not None and (params.lambda_i != 0.0 or params.lambda_tc != 0.0):
-        r = r - params.lambda_i * du[:, 0] * du[:, 0] - params.lambda_tc * du[:, 1] * du[:, 1]
-    return r
 
 
 # ---------------------------------------------------------------------------------------------
@@ -594,21 +594,102 @@ class PolyCSTR(Plant):
         """Integrate one 1800 s interval with the configured integrator."""
         return integrate_interval(x, actions, self.params, self.spec.dt_seconds)
 
-    def metric(self, observations: np.ndarray) -> np.ndarray:
-        """``e_k = (P - 1)^2 + (T - 1)^2`` on scaled measurements."""
-        ep = observations[:, 3] - self.spec.setpoint[0]
-        et = observations[:, 4] - self.spec.setpoint[1]
-        return ep * ep + et * et
+    @property
+    def reward_function(self) -> ProgressProximityReward:
+        """docs/method.md §2.4: alpha 50, sigma 0.05, beta_p 5000, e_{-1} = 1, no move term."""
+        p = self.params
+        return ProgressProximityReward(
+            alpha=p.alpha,
+            sigma=p.sigma,
+            beta=p.beta_p,
+            move_weights=(p.lambda_i, p.lambda_tc),
+            initial_metric=p.initial_error,
+        )
 
-    def reward(
-        self,
-        metric: np.ndarray,
-        prev_metric: np.ndarray | None,
-        actions: np.ndarray,
-        prev_actions: np.ndarray | None,
-    ) -> np.ndarray:
-        """SPEC 2.4 reward; ``e_{-1}`` = ``params.initial_error``; see :func:`poly_reward`."""
-        if prev_metric is None:
-            prev_metric = np.full_like(metric, self.params.initial_error)
-        du = None if prev_actions is None else actions - prev_actions
-        return poly_reward(metric, prev_metric, du, self.params)
+
+class CSTRCollocation:
+    """The CSTR as the true-model oracle's collocation planner sees it (control/oracle.py).
+
+    The NLP works on normalised states ``z = (x_phys − nlp_shift) / nlp_scale`` (M/100,
+    I/10 kg/m3, R/1e-6 mol/m3, P/100, (T − 350)/10 K) so that IPOPT sees numbers of order one.
+    The equations are :func:`derivatives`, the simulator's own.
+    """
+
+    nlp_scale = np.array([100.0, 10.0, 1e-6, 100.0, 10.0])
+    """Physical units per NLP unit of [M, I, R, P, T]."""
+    nlp_shift = np.array([0.0, 0.0, 0.0, 0.0, 350.0])
+    """Physical value at NLP zero."""
+    nlp_low = np.array([-np.inf, -np.inf, -np.inf, -np.inf, -10.0])
+    """Bounds of the collocation states: interior points of a stiff transient may dip below
+    zero, so only the temperature is kept in a sane range."""
+    nlp_high = np.array([np.inf, np.inf, np.inf, np.inf, 15.0])
+    """Upper bounds of the collocation states."""
+
+    def __init__(self, params: PolyParams) -> None:
+        self.params = params
+
+    def to_nlp(self, xs: np.ndarray) -> np.ndarray:
+        """Scaled simulator states (..., 5) -> NLP states."""
+        return (np.asarray(xs) * STATE_SCALE - self.nlp_shift) / self.nlp_scale
+
+    def physical_rhs(self, x_phys: Any, u: Any, exp: Callable[[Any], Any]) -> list:
+        """dx/dt of the physical state for scaled inputs ``u`` (any algebra, see derivatives)."""
+        p = self.params
+        inputs = [p.f_i_max * u[0], p.t_c_min + (p.t_c_max - p.t_c_min) * u[1]]
+        return derivatives(x_phys, inputs, p, exp=exp)
+
+    def tracked(self, z: Any) -> list:
+        """The noise-free scaled tracked outputs [P, T] of NLP state ``z``."""
+        p_s = z[3] * (self.nlp_scale[3] / 100.0)
+        t_s = (z[4] * self.nlp_scale[4] + self.nlp_shift[4]) / 350.0
+        return [p_s, t_s]
+
+
+POLY_PI = PIBehaviour(
+    law="conditional-integration",
+    gain_names=("Kp_P", "Ki_P", "Kp_T", "Ki_T"),
+    kp=(2.08, 0.024),
+    ki=(1.6e-4, 7.6e-5),
+    kp_bands=((0.3, 1.0), (0.3, 1.0)),
+    ki_bands=((0.3, 1.0), (0.3, 1.0)),
+    draw_order="interleaved",
+    bias=(0.0, 0.535),
+)
+"""The CSTR's two PI loops (docs/method.md §2.3): base gains of the authors' code (the paper
+prints half of them), each multiplied per run by U(0.3, 1.0); bias 0.535 on u_Tc."""
+
+
+def _collocation_model(plant: Plant) -> CSTRCollocation:
+    return CSTRCollocation(plant.params)
+
+
+def _config_tables() -> dict[str, Any]:
+    from hoflon_cli.config import package_defaults
+
+    return package_defaults("poly")
+
+
+POLY = PlantDefinition(
+    spec=POLY_SPEC,
+    loops=LoopRule(loop_map=(0, 1), increment=1800.0, divisor=1000.0, hold="on-bound"),
+    reward=PolyCSTR().reward_function,
+    simulator=PolyCSTR.from_dict,
+    behaviour=POLY_PI,
+    config_tables=_config_tables,
+    oracle_model=_collocation_model,
+    reference=ReferenceTable(
+        rows={
+            "historical": {"rmse_err_P": (0.222, 0.026), "rmse_err_T": (0.006, 0.001),
+                           "cumulative_reward": (10135.0, 1561.0)},
+            "iql": {"rmse_err_P": (0.242, 0.003), "rmse_err_T": (0.004, 0.000),
+                    "cumulative_reward": (10583.0, 86.0)},
+            "hoflon": {"rmse_err_P": (0.187, 0.003), "rmse_err_T": (0.003, 0.000),
+                       "cumulative_reward": (13044.0, 139.0)},
+        },
+    ),
+    authors_layout=AuthorsLayout(
+        name="authors-poly", renames={"A": "M"}, reference="docs/method.md §2.5"
+    ),
+    aliases=("poly",),
+)  # fmt: skip
+"""The polymerization CSTR start-up."""

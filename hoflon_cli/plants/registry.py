@@ -1,106 +1,90 @@
-"""Plant lookup by short or long name: the built-in plants and plant descriptions.
+"""The registry of plant definitions: built-in plants by id, short name or alias.
 
-A plant description (:mod:`hoflon_cli.plants.description`) becomes known to this process with
-:func:`register_description`; from then on :func:`get_plant_spec` resolves its name like a
-built-in one, and ``hoflon_cli.config`` finds its training/control defaults here. Built-in
-names always win and cannot be registered.
+The built-in plants are registered when this module is imported. A plant described by a file
+(``hoflon import-data``) is not registered here: the jobs layer resolves a ``--plant`` value to
+a :class:`~hoflon_cli.plants.definition.PlantDefinition` and hands that object down. A test or
+an extension can register its own definition (:meth:`PlantRegistry.register`).
 """
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Iterator
 
 from hoflon_cli.errors import PlantError
-from hoflon_cli.plants.base import Plant, PlantSpec
-from hoflon_cli.plants.paper import PAPER_SPEC, PaperMachine
-from hoflon_cli.plants.poly import POLY_SPEC, PolyCSTR
+from hoflon_cli.plants.definition import PlantDefinition
 
-__all__ = [
-    "PLANT_NAMES",
-    "PLANTS",
-    "canonical_name",
-    "get_plant_spec",
-    "make_plant",
-    "register_description",
-    "described_plant",
-    "described_defaults",
-]
-
-PLANTS: dict[str, tuple[PlantSpec, type[PolyCSTR] | type[PaperMachine]]] = {
-    "poly": (POLY_SPEC, PolyCSTR),
-    "paper": (PAPER_SPEC, PaperMachine),
-}
-"""Short name -> (spec, plant class)."""
-
-PLANT_NAMES: tuple[str, ...] = tuple(PLANTS)
-"""Short names of the registered plants."""
-
-_ALIASES = {spec.id: short for short, (spec, _) in PLANTS.items()}
-
-_NO_SIMULATOR = (
-    "plant '{name}' is known through its logs only: it has no simulator "
-    "(replay its logs with 'hoflon shadow')"
-)
-_DESCRIBED: dict[str, Any] = {}
-"""Plant descriptions known to this process: plant id -> (description, spec)."""
+__all__ = ["PlantRegistry", "REGISTRY", "get_plant", "plant_names"]
 
 
-def register_description(description: Any) -> PlantSpec:
-    """Make a :class:`~hoflon_cli.plants.description.PlantDescription` known by its name.
+class PlantRegistry:
+    """Plant definitions by every name that selects them (id, short name, aliases)."""
 
-    Re-registering a name replaces the earlier description. Returns its spec.
-    """
-    spec = description.spec()
-    _DESCRIBED[spec.id] = (description, spec)
-    return spec
+    def __init__(self) -> None:
+        self._plants: dict[str, PlantDefinition] = {}
+        self._names: dict[str, str] = {}
+
+    def register(self, definition: PlantDefinition) -> PlantDefinition:
+        """Add a definition; a name already taken by another plant is a PlantError."""
+        for name in definition.names:
+            owner = self._names.get(name.lower())
+            if owner is not None and owner != definition.id:
+                raise PlantError(f"plant name '{name}' is already taken by plant {owner}")
+        self._plants[definition.id] = definition
+        for name in definition.names:
+            self._names[name.lower()] = definition.id
+        return definition
+
+    def unregister(self, plant_id: str) -> None:
+        """Remove a definition (tests and extensions); unknown ids are ignored."""
+        definition = self._plants.pop(plant_id, None)
+        if definition is not None:
+            for name in definition.names:
+                self._names.pop(name.lower(), None)
+
+    def find(self, name: str) -> PlantDefinition | None:
+        """The definition ``name`` selects, or None."""
+        plant_id = self._names.get(str(name).strip().lower())
+        return None if plant_id is None else self._plants[plant_id]
+
+    def get(self, name: str | PlantDefinition) -> PlantDefinition:
+        """The definition ``name`` selects; PlantError naming the known plants otherwise."""
+        if isinstance(name, PlantDefinition):
+            return name
+        found = self.find(name)
+        if found is None:
+            raise PlantError(f"unknown plant '{name}' (known: {', '.join(self.short_names())})")
+        return found
+
+    def short_names(self) -> tuple[str, ...]:
+        """The short names of the registered plants, in registration order."""
+        return tuple(d.short for d in self._plants.values())
+
+    def __iter__(self) -> Iterator[PlantDefinition]:
+        return iter(list(self._plants.values()))
+
+    def __contains__(self, name: object) -> bool:
+        return isinstance(name, str) and self.find(name) is not None
 
 
-def described_plant(name: str | PlantSpec) -> Any:
-    """The registered description of ``name`` (a plant id or spec), or None."""
-    key = name.id if isinstance(name, PlantSpec) else str(name).strip()
-    entry = _DESCRIBED.get(key)
-    return None if entry is None else entry[0]
+def _builtin() -> PlantRegistry:
+    from hoflon_cli.plants.paper import PAPER
+    from hoflon_cli.plants.poly import POLY
+
+    registry = PlantRegistry()
+    registry.register(POLY)
+    registry.register(PAPER)
+    return registry
 
 
-def described_defaults(name: str) -> dict[str, Any] | None:
-    """The configuration tables of a registered description (None if ``name`` is not one)."""
-    description = described_plant(name)
-    return None if description is None else description.config_tables()
+REGISTRY = _builtin()
+"""The process's plant registry: the built-in plants (and whatever a caller registers)."""
 
 
-def canonical_name(name: str) -> str:
-    """The short name ("poly"/"paper") for a short or long plant name; PlantError otherwise."""
-    key = str(name).strip().lower()
-    key = _ALIASES.get(key, key)
-    if key not in PLANTS:
-        if str(name).strip() in _DESCRIBED:  # what needs a built-in plant cannot use it
-            raise PlantError(_NO_SIMULATOR.format(name=str(name).strip()))
-        raise PlantError(f"unknown plant '{name}' (known: {', '.join(PLANT_NAMES)})")
-    return key
+def get_plant(name: str | PlantDefinition) -> PlantDefinition:
+    """The registered definition of ``name`` (id, short name or alias)."""
+    return REGISTRY.get(name)
 
 
-def get_plant_spec(name: str | PlantSpec) -> PlantSpec:
-    """The :class:`PlantSpec` of ``name`` (short or long id)."""
-    if isinstance(name, PlantSpec):
-        return name
-    try:
-        return PLANTS[canonical_name(name)][0]
-    except PlantError:
-        entry = _DESCRIBED.get(str(name).strip())
-        if entry is None:
-            raise
-        return entry[1]
-
-
-def make_plant(name: str | PlantSpec, *, n_steps: int | None = None, **params: Any) -> Plant:
-    """A fresh plant instance; ``params`` override fields of its params dataclass.
-
-    Unknown parameter names raise a one-line PlantError; so does a described plant (it is known
-    through its logs only and has no simulator).
-    """
-    if described_plant(name) is not None:
-        plant_id = name.id if isinstance(name, PlantSpec) else name
-        raise PlantError(_NO_SIMULATOR.format(name=plant_id))
-    short = canonical_name(name.short if isinstance(name, PlantSpec) else name)
-    cls = PLANTS[short][1]
-    return cls.from_dict(params, n_steps=n_steps)
+def plant_names() -> tuple[str, ...]:
+    """Short names of the registered plants."""
+    return REGISTRY.short_names()

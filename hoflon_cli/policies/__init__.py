@@ -1,25 +1,7 @@
-"""Policies: the historical behaviour PIs, a constant policy, and the shared loop features."""
+"""Policies: the historical behaviour PI and a constant policy (the protocol in ``base``)."""
 
-from hoflon_cli.policies.base import (
-    LoopFeatures,
-    PaperLoopFeatures,
-    Policy,
-    PolyLoopFeatures,
-    bound_hold_mask,
-    make_loop_features,
-)
+from hoflon_cli.policies.base import Policy
 from hoflon_cli.policies.constant import ConstantPolicy
-from hoflon_cli.policies.pi import PaperPIPolicy, PIPolicy, PolyPIPolicy
+from hoflon_cli.policies.pi import AfterBehaviourDraws, PIPolicy
 
-__all__ = [
-    "ConstantPolicy",
-    "LoopFeatures",
-    "PIPolicy",
-    "PaperLoopFeatures",
-    "PaperPIPolicy",
-    "Policy",
-    "PolyLoopFeatures",
-    "PolyPIPolicy",
-    "bound_hold_mask",
-    "make_loop_features",
-]
+__all__ = ["AfterBehaviourDraws", "ConstantPolicy", "PIPolicy", "Policy"]

@@ -8,9 +8,7 @@ from typing import Any
 import numpy as np
 
 from hoflon_cli.errors import PlantError
-from hoflon_cli.plants.base import PlantSpec
-from hoflon_cli.plants.registry import get_plant_spec
-from hoflon_cli.policies.base import bound_hold_mask, make_loop_features
+from hoflon_cli.plants.definition import PlantDefinition
 
 __all__ = ["ConstantPolicy"]
 
@@ -19,13 +17,13 @@ class ConstantPolicy:
     """Apply ``action`` (scaled) at every step of every episode; draws nothing.
 
     The loop features still build the dataset's error and integrator columns; an integrator is
-    held while its action sits on a bound (the learned controllers' rule).
+    held as the plant's rule says for a learned controller (while its action sits on a bound).
     """
 
     name = "constant"
 
-    def __init__(self, plant: str | PlantSpec, action: Sequence[float]) -> None:
-        self.spec = get_plant_spec(plant)
+    def __init__(self, plant: PlantDefinition, action: Sequence[float]) -> None:
+        self.spec = plant.spec
         a = np.asarray(action, dtype=float)
         if a.shape != (self.spec.n_actions,):
             raise PlantError(
@@ -40,7 +38,7 @@ class ConstantPolicy:
                 f"action {self.spec.action_names[j]}={a[j]:g} is outside [{low[j]:g}, {high[j]:g}]"
             )
         self.action = a
-        self.features = make_loop_features(self.spec)
+        self.features = plant.loop_features()
 
     def reset(self, rngs: Sequence[np.random.Generator]) -> None:
         """Zero the integrators of ``len(rngs)`` episodes."""
@@ -50,7 +48,7 @@ class ConstantPolicy:
         """The constant action for every episode."""
         errors = self.features.errors(observations)
         actions = np.tile(self.action, (errors.shape[0], 1))
-        self.features.advance(errors, hold_mask=bound_hold_mask(actions, self.spec))
+        self.features.advance(errors, hold_mask=self.features.hold_mask(actions))
         return actions
 
     def params(self) -> list[dict[str, Any]]:

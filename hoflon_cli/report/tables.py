@@ -1,7 +1,7 @@
 """The comparison table in the paper's form, the paper's own numbers, and table rendering.
 
 A row of the comparison is one strategy evaluated over many episodes: mean ± std of the RMSE of
-every scaled tracking error and of the cumulative reward (SPEC 7), plus the ratio of the mean
+every scaled tracking error and of the cumulative reward (docs/method.md §7), plus the ratio of the mean
 reward to the best historical run's reward. Statistics come from
 :func:`hoflon_cli.evaluate.metrics.summarize` (population std), the one place that defines them.
 
@@ -22,6 +22,7 @@ from hoflon_cli.evaluate.metrics import MOVES, REWARD, metric_columns, metric_la
 
 if TYPE_CHECKING:
     from hoflon_cli.plants.base import PlantSpec
+    from hoflon_cli.plants.definition import ReferenceTable
 
 __all__ = [
     "STRATEGY_ORDER",
@@ -30,8 +31,6 @@ __all__ = [
     "FRACTION_OF_ORACLE",
     "oracle_fraction",
     "add_oracle_fractions",
-    "PAPER_TABLE",
-    "PAPER_REWARD_NOTE",
     "table_columns",
     "finite_episodes",
     "median_episode",
@@ -67,58 +66,6 @@ STRATEGY_LABELS = {
 
 FRACTION_OF_ORACLE = "fraction_of_oracle"
 """Row key of a strategy's mean cumulative reward divided by the oracle's (when there is one)."""
-
-PAPER_TABLE: dict[str, dict[str, dict[str, tuple[float, float] | None]]] = {
-    "polymerization-cstr": {
-        "historical": {
-            "rmse_err_P": (0.222, 0.026),
-            "rmse_err_T": (0.006, 0.001),
-            REWARD: (10135.0, 1561.0),
-        },
-        "iql": {
-            "rmse_err_P": (0.242, 0.003),
-            "rmse_err_T": (0.004, 0.000),
-            REWARD: (10583.0, 86.0),
-        },
-        "hoflon": {
-            "rmse_err_P": (0.187, 0.003),
-            "rmse_err_T": (0.003, 0.000),
-            REWARD: (13044.0, 139.0),
-        },
-    },
-    "paper-machine": {
-        "historical": {
-            "rmse_e1": (0.119, 0.011),
-            "rmse_e2": (0.378, 0.034),
-            "rmse_e3": (0.253, 0.024),
-            REWARD: None,
-        },
-        "iql": {
-            "rmse_e1": (0.121, 0.002),
-            "rmse_e2": (0.380, 0.007),
-            "rmse_e3": (0.300, 0.005),
-            REWARD: None,
-        },
-        "hoflon": {
-            "rmse_e1": (0.165, 0.026),
-            "rmse_e2": (0.338, 0.029),
-            "rmse_e3": (0.194, 0.039),
-            REWARD: None,
-        },
-    },
-}
-"""The paper's table "Summary across both case studies" (SPEC 7): (mean, std) per metric.
-
-The paper-machine reward entries are None on purpose: see :data:`PAPER_REWARD_NOTE`.
-"""
-
-PAPER_REWARD_NOTE = (
-    "The paper's cumulative-reward column for the paper machine repeats the polymerization "
-    "numbers digit for digit (10135 ± 1561, 10583 ± 86, 13044 ± 139), an editing error: with "
-    "the reward of SPEC 3.4 historical PI runs score in the hundreds. Only its RMSEs are "
-    "quoted here; our reward figures stand alone."
-)
-"""Why the paper-machine reward column of the paper is not quoted."""
 
 
 def table_columns(spec: PlantSpec) -> list[str]:
@@ -236,12 +183,12 @@ def best_run_row(spec: PlantSpec, per_episode: pd.DataFrame, *, source: str) -> 
     }
 
 
-def paper_rows(spec: PlantSpec) -> list[dict[str, Any]]:
-    """The paper's rows for this plant (empty for a plant the paper does not cover).
+def paper_rows(reference: ReferenceTable | None) -> list[dict[str, Any]]:
+    """The paper's rows for a plant (its definition's ``reference``; empty without one).
 
     Each row: ``{strategy, label, metrics: {column: {mean, std} | None}}``.
     """
-    table = PAPER_TABLE.get(spec.id, {})
+    table = reference.rows if reference is not None else {}
     rows = []
     for strategy in STRATEGY_ORDER:
         if strategy not in table:
@@ -254,20 +201,21 @@ def paper_rows(spec: PlantSpec) -> list[dict[str, Any]]:
     return rows
 
 
-def format_metric(column: str, value: float | None) -> str:
+def format_metric(column: str, value: float | None, rmse_digits: int = 4) -> str:
     """A table cell for one number: RMSE to 4 decimals, reward and Σ|Δu| to 1; "—" for None."""
     if value is None or not np.isfinite(value):
         return "—"
     if column.startswith("rmse_"):
-        return f"{value:.4f}"
+        return f"{value:.{rmse_digits}f}"
     return f"{value:.1f}"
 
 
-def format_mean_std(column: str, stats: dict[str, float] | None) -> str:
+def format_mean_std(column: str, stats: dict[str, float] | None, rmse_digits: int = 4) -> str:
     """``mean ± std`` of a ``{mean, std}`` dict in the column's format; "—" for None."""
     if not stats:
         return "—"
-    return f"{format_metric(column, stats['mean'])} ± {format_metric(column, stats['std'])}"
+    mean = format_metric(column, stats["mean"], rmse_digits)
+    return f"{mean} ± {format_metric(column, stats['std'], rmse_digits)}"
 
 
 def format_ratio(value: float | None) -> str:
@@ -280,12 +228,13 @@ def _headers(spec: PlantSpec, columns: Sequence[str]) -> list[str]:
 
 
 def comparison_cells(
-    spec: PlantSpec, rows: Sequence[dict[str, Any]], best: dict[str, Any]
+    spec: PlantSpec, rows: Sequence[dict[str, Any]], best: dict[str, Any], rmse_digits: int = 4
 ) -> tuple[list[str], list[list[str]]]:
     """Header and cells of the comparison table (strategies, then the best historical run).
 
     A "fraction of oracle" column (mean reward / the oracle's mean reward) follows when the rows
-    carry :data:`FRACTION_OF_ORACLE` (see :func:`add_oracle_fractions`).
+    carry :data:`FRACTION_OF_ORACLE` (see :func:`add_oracle_fractions`). ``rmse_digits`` = 3
+    gives the paper's precision (the terminal's compact table).
     """
     columns = table_columns(spec)
     with_oracle = any(FRACTION_OF_ORACLE in row for row in rows)
@@ -298,7 +247,7 @@ def comparison_cells(
             [
                 row["label"],
                 str(row["n_episodes"]),
-                *[format_mean_std(c, row["metrics"].get(c)) for c in columns],
+                *[format_mean_std(c, row["metrics"].get(c), rmse_digits) for c in columns],
                 format_ratio(row["reward_ratio_to_best_historical"]),
                 *([format_ratio(row.get(FRACTION_OF_ORACLE))] if with_oracle else []),
             ]
@@ -308,7 +257,7 @@ def comparison_cells(
         [
             f"Best historical run (run {best['run_id']})",
             "1",
-            *[format_metric(c, best["metrics"][c]) for c in columns],
+            *[format_metric(c, best["metrics"][c], rmse_digits) for c in columns],
             format_ratio(reward_ratio(best_reward, best_reward)),
             *([format_ratio(best.get(FRACTION_OF_ORACLE))] if with_oracle else []),
         ]

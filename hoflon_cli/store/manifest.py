@@ -27,10 +27,8 @@ Manifest fields (schema version 1):
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
-import math
 import os
 import re
 from datetime import datetime, timezone
@@ -39,6 +37,7 @@ from pathlib import Path, PurePosixPath
 from typing import Any
 
 from hoflon_cli.errors import ArtifactError, StoreError
+from hoflon_cli.jsonable import to_jsonable as jsonable
 
 __all__ = [
     "MANIFEST_SCHEMA_VERSION",
@@ -86,36 +85,12 @@ def parse_artifact_id(text: str) -> tuple[str, str, int] | None:
 
 
 def to_jsonable(obj: Any, where: str = "value") -> Any:
-    """Convert ``obj`` into strict JSON types (dict/list/str/int/float/bool/None).
-
-    Dataclasses become dicts, tuples and sets lists, paths strings, numpy scalars and arrays
-    Python numbers and lists; non-finite floats become None (JSON has no NaN).
+    """Strict JSON types for a manifest field (:func:`hoflon_cli.jsonable.to_jsonable`).
 
     Raises:
         StoreError: naming ``where`` (e.g. ``config.critic.lr``) for a value JSON cannot hold.
     """
-    if obj is None or isinstance(obj, bool | int | str):
-        return obj
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        obj = {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)}
-    if isinstance(obj, dict):
-        out = {}
-        for key, value in obj.items():
-            if not isinstance(key, str | int | float | bool):
-                raise StoreError(f"{where} has a key of type {type(key).__name__}; use strings")
-            out[str(key)] = to_jsonable(value, f"{where}.{key}")
-        return out
-    if isinstance(obj, list | tuple):
-        return [to_jsonable(v, f"{where}[{i}]") for i, v in enumerate(obj)]
-    if isinstance(obj, set | frozenset):
-        return [to_jsonable(v, f"{where}[{i}]") for i, v in enumerate(sorted(obj, key=repr))]
-    if isinstance(obj, os.PathLike):
-        return os.fspath(obj)
-    if hasattr(obj, "tolist") and callable(obj.tolist):  # numpy arrays and scalars
-        return to_jsonable(obj.tolist(), where)
-    raise StoreError(f"{where} is not JSON-serializable (type {type(obj).__name__})")
+    return jsonable(obj, where, StoreError)
 
 
 def utc_now_iso() -> str:

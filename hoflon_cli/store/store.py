@@ -1,13 +1,11 @@
-"""A versioned, content-hashed artifact store on a plain directory tree.
+"""The artifact store core: creating and committing under a lock, reading, resolving, and tags.
 
-Layout under the store root (default ``./artifacts``)::
-
-    <plant>/<kind>/v0001/manifest.json   one committed artifact: its manifest ...
-    <plant>/<kind>/v0001/<payload...>    ... and its payload files (read-only)
-    <plant>/<kind>/tags.json             user tags of that plant and kind: {"name": version}
-    <plant>/<kind>/.highwater            highest version ever committed (never reused)
-    <plant>/<kind>/.lock                 fcntl lock serialising commits, tags and removals
-    .tmp/                                writes in progress and removals under way
+:class:`ArtifactStore` keeps versioned artifacts per (plant, kind) on a plain directory tree
+(see :mod:`hoflon_cli.store.layout`). :meth:`~ArtifactStore.create` hands out an
+:class:`~hoflon_cli.store.writer.ArtifactWriter`, whose clean exit calls the commit here.
+Removal, garbage collection and verification live in :mod:`hoflon_cli.store.maintenance`, which
+the store's :meth:`~ArtifactStore.rm`, :meth:`~ArtifactStore.gc` and
+:meth:`~ArtifactStore.verify` delegate to.
 
 How a write stays atomic: the payload is written into a private directory under ``.tmp/`` (same
 filesystem as the slots), every file is hashed, ``manifest.json`` is written last, and then,
@@ -16,6 +14,12 @@ is renamed into its slot with one ``os.rename``. A reader therefore sees either 
 complete artifact; ``latest`` is derived (the highest complete version), never stored, so it
 cannot go stale. A crash leaves at most a directory under ``.tmp/``, which :meth:`gc` removes
 once its owner is dead or it is old.
+
+The store is plant-agnostic: a plant is any kebab-case id, checked by
+:func:`~hoflon_cli.store.refs.check_plant_id`; callers map short names to ids.
+
+This module is long because commit, locking, loading, reference resolution and tags share
+the store's private helpers; removal, gc and verification live in ``maintenance``.
 """
 
 from __future__ import annotations
@@ -26,19 +30,31 @@ import errno
 import fcntl
 import json
 import os
-import re
 import secrets
 import shutil
 import socket
-import time
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
-from types import TracebackType
 from typing import Any
 
 from hoflon_cli import __version__
-from hoflon_cli.errors import ArtifactError, PlantError, StoreError
+from hoflon_cli.errors import ArtifactError, StoreError
+from hoflon_cli.store import maintenance
+from hoflon_cli.store.artifact import Artifact, GcResult, RemoveResult, VerifyResult
+from hoflon_cli.store.files import (
+    _fsync_dir,
+    _make_writable,
+    _nearest_existing,
+    _write_json_atomic,
+)
+from hoflon_cli.store.layout import (
+    _HIGHWATER_FILE,
+    _LOCK_FILE,
+    _SLOT_PATTERN,
+    _TAGS_FILE,
+    _TEMP_DIR,
+)
+from hoflon_cli.store.maintenance import DEFAULT_GC_MAX_AGE_SECONDS
 from hoflon_cli.store.manifest import (
     KINDS,
     MANIFEST_FILE,
@@ -53,375 +69,25 @@ from hoflon_cli.store.manifest import (
     verify_payload,
     write_manifest,
 )
+from hoflon_cli.store.refs import (
+    _VERSION_SELECTOR,
+    TAG_PATTERN,
+    _display,
+    _quote,
+    _short_list,
+    check_kind,
+    check_plant_id,
+    check_tag_name,
+)
+from hoflon_cli.store.writer import ArtifactWriter
 
-__all__ = [
-    "DEFAULT_GC_MAX_AGE_SECONDS",
-    "TAG_PATTERN",
-    "Artifact",
-    "ArtifactWriter",
-    "ArtifactStore",
-    "GcResult",
-    "RemoveResult",
-    "VerifyResult",
-    "canonical_plant",
-    "check_kind",
-    "check_tag_name",
-]
+__all__ = ["ArtifactStore", "ArtifactWriter"]
 
-DEFAULT_GC_MAX_AGE_SECONDS = 24 * 3600
-"""A temporary directory untouched this long is removed by ``gc`` even if its owner seems alive."""
-
-TAG_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
-_VERSION_SELECTOR = re.compile(r"^[vV]?0*(\d+)$")
-_SLOT_PATTERN = re.compile(r"^v(\d{4,})$")
-_TEMP_DIR = ".tmp"
-_TAGS_FILE = "tags.json"
-_HIGHWATER_FILE = ".highwater"
-_LOCK_FILE = ".lock"
 _MAX_CLAIM_ATTEMPTS = 1000
-_JSON_TEMP_PATTERN = re.compile(r"^\..+\.(\d+)\.[0-9a-f]{8}\.tmp$")
-# short names of the known plants, used when hoflon_cli.plants is not importable
-_PLANT_ALIASES = {"poly": "polymerization-cstr", "paper": "paper-machine"}
-
-
-def _quote(text: str) -> str:
-    """``'text'`` for messages; control characters escaped so a message stays one line."""
-    return f"'{text}'" if str(text).isprintable() else repr(str(text))
-
-
-def canonical_plant(name: str) -> str:
-    """The long plant id for ``name`` ("poly" -> "polymerization-cstr"; long ids pass through).
-
-    Uses the plant registry when it is importable, else a small alias table. The store is
-    plant-agnostic: any kebab-case id is accepted.
-
-    Raises:
-        StoreError: if ``name`` is not a valid kebab-case id.
-    """
-    text = str(name).strip()
-    try:
-        from hoflon_cli.plants.registry import get_plant_spec
-    except ImportError:
-        pass
-    else:
-        try:
-            return str(get_plant_spec(text).id)
-        except PlantError:
-            pass
-    text = _PLANT_ALIASES.get(text, text)
-    if not PLANT_ID_PATTERN.match(text):
-        raise StoreError(
-            f"invalid plant id {_quote(name)} (use a kebab-case id like polymerization-cstr)"
-        )
-    return text
-
-
-def check_kind(kind: str) -> str:
-    """Return ``kind`` if it is one of the artifact kinds, else raise a one-line StoreError."""
-    if kind not in KINDS:
-        raise StoreError(f"unknown artifact kind {_quote(kind)} (known: {', '.join(KINDS)})")
-    return kind
-
-
-def check_tag_name(name: str) -> str:
-    """Validate a user tag: ``[A-Za-z0-9][A-Za-z0-9._-]{0,63}``, not ``latest``, not ``vN``."""
-    if not TAG_PATTERN.match(name):
-        raise StoreError(
-            f"invalid tag name {_quote(name)} (letters, digits, '.', '_', '-'; up to 64; "
-            "starting with a letter or digit)"
-        )
-    if name.lower() == "latest" or _VERSION_SELECTOR.match(name):
-        raise StoreError(f"tag name '{name}' is reserved (it would read as a version or 'latest')")
-    return name
-
-
-def _display(root: Path) -> str:
-    text = str(root)
-    if not root.is_absolute() and not text.startswith("."):
-        text = f"./{text}"
-    return text
-
-
-def _short_list(items: Sequence[str], limit: int = 10) -> str:
-    if len(items) <= limit:
-        return ", ".join(items)
-    return ", ".join([*items[:3], "...", *items[-3:]])
-
-
-def _fsync_dir(path: Path) -> None:
-    with contextlib.suppress(OSError):
-        fd = os.open(path, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-
-
-def _write_json_atomic(path: Path, data: Any) -> None:
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
-    try:
-        with open(tmp, "w", encoding="utf-8") as handle:
-            json.dump(data, handle, indent=2, sort_keys=True)
-            handle.write("\n")
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    finally:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
-    _fsync_dir(path.parent)
-
-
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:  # exists, owned by someone else
-        return True
-    except OSError:
-        return False
-    return True
-
-
-def _newest_mtime(path: Path) -> float:
-    newest = path.lstat().st_mtime
-    for folder, dirnames, filenames in os.walk(path):
-        for name in [*dirnames, *filenames]:
-            with contextlib.suppress(OSError):
-                newest = max(newest, os.lstat(os.path.join(folder, name)).st_mtime)
-    return newest
-
-
-def _nearest_existing(path: Path) -> Path:
-    """``path`` or its nearest existing parent."""
-    while not path.exists() and path != path.parent:
-        path = path.parent
-    return path
-
-
-def _make_writable(path: Path) -> None:
-    for folder, _, filenames in os.walk(path):
-        for name in filenames:
-            with contextlib.suppress(OSError):
-                os.chmod(os.path.join(folder, name), 0o644)
-
-
-@dataclass(frozen=True)
-class Artifact:
-    """A committed artifact: an immutable directory of payload files and its manifest.
-
-    Attributes:
-        path: The artifact directory.
-        manifest: The parsed ``manifest.json`` (see :mod:`hoflon_cli.store.manifest`).
-    """
-
-    path: Path
-    manifest: dict[str, Any] = field(repr=False, compare=False)
-
-    @property
-    def id(self) -> str:
-        """``"{plant}/{kind}/v{version}"``."""
-        return str(self.manifest["id"])
-
-    @property
-    def kind(self) -> str:
-        """One of dataset, critic, aae, iql, rollout, report."""
-        return str(self.manifest["kind"])
-
-    @property
-    def plant(self) -> str:
-        """Long plant id, e.g. ``polymerization-cstr``."""
-        return str(self.manifest["plant"])
-
-    @property
-    def version(self) -> int:
-        """Version number within (plant, kind), from 1."""
-        return int(self.manifest["version"])
-
-    @property
-    def created_at(self) -> str:
-        """UTC ISO-8601 commit time."""
-        return str(self.manifest.get("created_at", ""))
-
-    @property
-    def config(self) -> dict[str, Any]:
-        """The full configuration the artifact was made with."""
-        return dict(self.manifest.get("config") or {})
-
-    @property
-    def seed(self) -> int | None:
-        """The root seed, if any."""
-        return self.manifest.get("seed")
-
-    @property
-    def parents(self) -> list[str]:
-        """Ids of the artifacts this one was made from."""
-        return list(self.manifest.get("parents") or [])
-
-    @property
-    def metrics(self) -> dict[str, Any]:
-        """Results recorded at commit time."""
-        return dict(self.manifest.get("metrics") or {})
-
-    @property
-    def extra(self) -> dict[str, Any]:
-        """Further manifest fields (feature spec, library versions, ...)."""
-        return dict(self.manifest.get("extra") or {})
-
-    @property
-    def files(self) -> dict[str, dict[str, Any]]:
-        """``{relative path: {"sha256", "size"}}`` of every payload file."""
-        return dict(self.manifest["files"])
-
-    @property
-    def size(self) -> int:
-        """Total payload bytes."""
-        return sum(int(entry["size"]) for entry in self.manifest["files"].values())
-
-    def file(self, name: str) -> Path:
-        """Path of payload file ``name`` (relative POSIX path as listed in the manifest).
-
-        Raises:
-            ArtifactError: if the manifest does not list ``name``.
-        """
-        if name not in self.manifest["files"]:
-            have = ", ".join(sorted(self.manifest["files"])) or "no files"
-            raise ArtifactError(f"artifact {self.id} has no file '{name}' (has: {have})")
-        return self.path / name
-
-    def summary(self) -> dict[str, Any]:
-        """A JSON-able one-row description (for listings)."""
-        return {
-            "id": self.id,
-            "plant": self.plant,
-            "kind": self.kind,
-            "version": self.version,
-            "created_at": self.created_at,
-            "size": self.size,
-            "n_files": len(self.manifest["files"]),
-            "seed": self.seed,
-            "parents": self.parents,
-            "metrics": self.metrics,
-            "path": str(self.path),
-        }
-
-
-@dataclass(frozen=True)
-class VerifyResult:
-    """The outcome of checking one artifact (or one tag) of the store.
-
-    Attributes:
-        id: The artifact id, or ``"{plant}/{kind}:{tag}"`` for a tag.
-        ok: True when every check passed.
-        problem: One line describing the first problem found, or None.
-    """
-
-    id: str
-    ok: bool
-    problem: str | None = None
-
-
-@dataclass(frozen=True)
-class RemoveResult:
-    """What :meth:`ArtifactStore.rm` did.
-
-    Attributes:
-        id: The removed artifact.
-        removed_tags: Tags that pointed at it and were removed with it.
-        children: Artifacts that name it as a parent (their lineage now dangles).
-    """
-
-    id: str
-    removed_tags: list[str]
-    children: list[str]
-
-
-@dataclass(frozen=True)
-class GcResult:
-    """What :meth:`ArtifactStore.gc` did.
-
-    Attributes:
-        removed_temp: Names of abandoned temporary directories that were removed.
-        kept_temp: Temporary directories left alone (their writer is still running).
-        removed_tags: ``"{plant}/{kind}:{tag}"`` of tags that pointed at missing versions.
-    """
-
-    removed_temp: list[str]
-    kept_temp: list[str]
-    removed_tags: list[str]
-
-
-class ArtifactWriter:
-    """Context manager that builds one artifact and commits it atomically on a clean exit.
-
-    Write payload files into :attr:`path`, fill :attr:`metrics` and :attr:`extra`; after the
-    ``with`` block :attr:`artifact` is the committed artifact. An exception inside the block
-    removes the temporary directory, leaves the store unchanged and propagates.
-    """
-
-    def __init__(
-        self,
-        store: ArtifactStore,
-        *,
-        kind: str,
-        plant: str,
-        config: dict[str, Any],
-        seed: int | None,
-        parents: list[str],
-        metrics: dict[str, Any],
-        extra: dict[str, Any],
-    ) -> None:
-        self._store = store
-        self.kind = kind
-        self.plant = plant
-        self.config = config
-        self.seed = seed
-        self.parents = parents
-        self.metrics: dict[str, Any] = metrics
-        self.extra: dict[str, Any] = extra
-        self._path: Path | None = None
-        self._artifact: Artifact | None = None
-
-    @property
-    def path(self) -> Path:
-        """The private temporary directory to write payload files into."""
-        if self._path is None:
-            raise StoreError("the artifact writer is not open; use it as 'with store.create(...)'")
-        return self._path
-
-    @property
-    def artifact(self) -> Artifact:
-        """The committed artifact (available after the ``with`` block ends without error)."""
-        if self._artifact is None:
-            raise StoreError(f"the {self.kind} artifact for {self.plant} is not committed yet")
-        return self._artifact
-
-    def __enter__(self) -> ArtifactWriter:
-        if self._path is not None or self._artifact is not None:
-            raise StoreError("an artifact writer can be used only once")
-        self._path = self._store._make_temp_dir("write")
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        traceback: TracebackType | None,
-    ) -> None:
-        path = self.path
-        if exc_type is not None:
-            self._store._discard(path)
-            return
-        try:
-            self._artifact = self._store._commit(self, path)
-        except BaseException:
-            self._store._discard(path)
-            raise
 
 
 class ArtifactStore:
-    """Versioned artifacts per (plant, kind) with aliases, lineage and verified reads.
+    """Versioned artifacts per (plant, kind) with tags, lineage and verified reads.
 
     Args:
         root: The store directory (created on the first write).
@@ -468,7 +134,7 @@ class ArtifactStore:
         """
         if self._root.exists() and not self._root.is_dir():
             raise StoreError(f"store path {self.display_root} is a file, not a directory")
-        folder = self._kind_dir(canonical_plant(plant), check_kind(kind))
+        folder = self._kind_dir(check_plant_id(plant), check_kind(kind))
         needed = [_nearest_existing(self._root / _TEMP_DIR), _nearest_existing(folder)]
         if (folder / _LOCK_FILE).exists():  # opened for appending (the counters and tags are
             needed.append(folder / _LOCK_FILE)  # replaced, which needs the folder only)
@@ -492,7 +158,7 @@ class ArtifactStore:
 
         Args:
             kind: One of dataset, critic, aae, iql, rollout, report.
-            plant: Plant id (short names such as ``poly`` are mapped to the long id).
+            plant: Plant id, a kebab-case id such as ``polymerization-cstr``.
             config: The full configuration (a dict or a config dataclass), copied verbatim.
             seed: The root seed of the work.
             parents: Artifacts (or their ids) this one is made from; each must exist.
@@ -503,7 +169,7 @@ class ArtifactStore:
             StoreError: unknown kind, invalid plant, unknown parent, or a config JSON cannot hold.
         """
         kind = check_kind(kind)
-        plant = canonical_plant(plant)
+        plant = check_plant_id(plant)
         config_dict = to_jsonable(config or {}, "config")
         if not isinstance(config_dict, dict):
             raise StoreError("config must be a mapping or a config dataclass")
@@ -724,7 +390,7 @@ class ArtifactStore:
         Raises:
             StoreError: if the tags file is corrupt.
         """
-        path = self._kind_dir(canonical_plant(plant), check_kind(kind)) / _TAGS_FILE
+        path = self._kind_dir(check_plant_id(plant), check_kind(kind)) / _TAGS_FILE
         try:
             data = json.loads(path.read_text(encoding="utf-8"))
         except FileNotFoundError:
@@ -801,12 +467,12 @@ class ArtifactStore:
                 f"malformed artifact reference {_quote(ref)} (use e.g. polymerization-cstr/critic/v3)"
             )
         kind = check_kind(kind) if kind else None
-        plant = canonical_plant(plant) if plant else None
+        plant = check_plant_id(plant) if plant else None
         parsed = parse_artifact_id(ref)
         if parsed is None and ref.count("/") == 2:
             ref_plant, ref_kind, selector = ref.split("/")
             parsed_scope: tuple[str, str] | None = (
-                canonical_plant(ref_plant),
+                check_plant_id(ref_plant),
                 check_kind(ref_kind),
             )
         elif parsed is not None:
@@ -852,7 +518,7 @@ class ArtifactStore:
         Args:
             ref: ``latest``, ``vN``, ``N``, a tag, or a full id ``plant/kind/vN``.
             kind: Artifact kind scoping a short ``ref`` (and checked against a full id).
-            plant: Plant id or short name scoping a short ``ref``.
+            plant: Plant id scoping a short ``ref``.
             verify: Check payload hashes (on by default; off only for listings and removal).
 
         Raises:
@@ -865,7 +531,7 @@ class ArtifactStore:
     def latest(self, kind: str, plant: str, *, verify: bool = True) -> Artifact | None:
         """The highest complete version of (plant, kind), verified; None when there is none."""
         kind = check_kind(kind)
-        plant = canonical_plant(plant)
+        plant = check_plant_id(plant)
         version = max(self._versions(plant, kind), default=None)
         return None if version is None else self._load(plant, kind, version, verify=verify)
 
@@ -875,7 +541,7 @@ class ArtifactStore:
         Artifacts whose manifest cannot be read are left out; :meth:`verify` reports them.
         """
         kind = check_kind(kind) if kind else None
-        plant = canonical_plant(plant) if plant else None
+        plant = check_plant_id(plant) if plant else None
         found: list[Artifact] = []
         for p, k in self._combos():
             if (plant and p != plant) or (kind and k != kind):
@@ -925,7 +591,7 @@ class ArtifactStore:
             StoreError: if there is no such tag.
         """
         kind = check_kind(kind)
-        plant = canonical_plant(plant)
+        plant = check_plant_id(plant)
         with self._locked(plant, kind) as folder:
             tags = self.tags(kind, plant)
             if name not in tags:
@@ -946,33 +612,7 @@ class ArtifactStore:
         Raises:
             StoreError: unknown reference, or children exist and ``force`` is False.
         """
-        plant_, kind_, version = self.locate(ref, kind, plant)
-        target = artifact_id(plant_, kind_, version)
-        children = self.children(target)
-        if children and not force:
-            raise StoreError(
-                f"{target} is a parent of {_short_list(children)}; use --force to remove it anyway"
-            )
-        trash = self._make_temp_dir("rm")
-        try:
-            with self._locked(plant_, kind_) as folder:
-                slot = self._slot(plant_, kind_, version)
-                os.rename(slot, trash / slot.name)
-                _fsync_dir(folder)
-                highwater = max(self._highwater(plant_, kind_), version)
-                _write_json_atomic(folder / _HIGHWATER_FILE, highwater)
-                tags = self.tags(kind_, plant_)
-                removed = sorted(n for n, v in tags.items() if v == version)
-                if removed:
-                    kept = {n: v for n, v in tags.items() if v != version}
-                    _write_json_atomic(folder / _TAGS_FILE, kept)
-        except PermissionError:
-            raise StoreError(
-                f"store {self.display_root} is not writable (permission denied)"
-            ) from None
-        finally:
-            self._discard(trash)
-        return RemoveResult(id=target, removed_tags=removed, children=children)
+        return maintenance.rm(self, ref, kind, plant, force=force)
 
     def gc(self, *, max_age_seconds: float = DEFAULT_GC_MAX_AGE_SECONDS) -> GcResult:
         """Remove abandoned temporary directories and tags that point at missing versions.
@@ -981,56 +621,7 @@ class ArtifactStore:
         process that made it (on this host) is dead, or when nothing in it changed for
         ``max_age_seconds``.
         """
-        removed_temp: list[str] = []
-        kept_temp: list[str] = []
-        temp_root = self._root / _TEMP_DIR
-        host = socket.gethostname()
-        now = time.time()
-        if temp_root.is_dir():
-            for entry in sorted(temp_root.iterdir()):
-                parts = entry.name.split(".", 3)
-                owner_dead = (
-                    len(parts) == 4
-                    and parts[1].isdigit()
-                    and parts[3] == host
-                    and not _pid_alive(int(parts[1]))
-                )
-                try:
-                    too_old = now - _newest_mtime(entry) > max_age_seconds
-                except FileNotFoundError:  # finished (committed or discarded) meanwhile
-                    continue
-                if owner_dead or too_old:
-                    if entry.is_dir() and not entry.is_symlink():
-                        self._discard(entry)
-                    else:
-                        entry.unlink(missing_ok=True)
-                    removed_temp.append(entry.name)
-                else:
-                    kept_temp.append(entry.name)
-        removed_tags: list[str] = []
-        for plant, kind in self._combos():
-            # half-written tags/high-water files of a writer killed inside _write_json_atomic
-            for entry in sorted(self._kind_dir(plant, kind).iterdir()):
-                match = _JSON_TEMP_PATTERN.match(entry.name)
-                if match is None:
-                    continue
-                with contextlib.suppress(FileNotFoundError):
-                    too_old = now - entry.lstat().st_mtime > max_age_seconds
-                    if too_old or not _pid_alive(int(match.group(1))):
-                        entry.unlink()
-                        removed_temp.append(f"{plant}/{kind}/{entry.name}")
-            tags = self.tags(kind, plant)
-            versions = self._versions(plant, kind)
-            if all(v in versions for v in tags.values()):
-                continue
-            with self._locked(plant, kind) as folder:
-                tags = self.tags(kind, plant)
-                versions = self._versions(plant, kind)
-                dangling = sorted(n for n, v in tags.items() if v not in versions)
-                kept = {n: v for n, v in tags.items() if v in versions}
-                _write_json_atomic(folder / _TAGS_FILE, kept)
-            removed_tags += [f"{plant}/{kind}:{n}" for n in dangling]
-        return GcResult(removed_temp=removed_temp, kept_temp=kept_temp, removed_tags=removed_tags)
+        return maintenance.gc(self, max_age_seconds=max_age_seconds)
 
     def verify(
         self, ref: str | None = None, kind: str | None = None, plant: str | None = None
@@ -1043,35 +634,4 @@ class ArtifactStore:
         Raises:
             StoreError: only for an unknown ``ref``; artifact problems are returned, not raised.
         """
-        if ref is not None:
-            plant_, kind_, version = self.locate(ref, kind, plant)
-            return [self._verify_one(plant_, kind_, version)]
-        kind = check_kind(kind) if kind else None
-        plant = canonical_plant(plant) if plant else None
-        results: list[VerifyResult] = []
-        for p, k in self._combos():
-            if (plant and p != plant) or (kind and k != kind):
-                continue
-            for version in self._slots(p, k):
-                results.append(self._verify_one(p, k, version))
-            try:
-                tags = self.tags(k, p)
-            except StoreError as err:
-                results.append(VerifyResult(f"{p}/{k}:tags", False, str(err)))
-                continue
-            versions = self._versions(p, k)
-            for name, version in tags.items():
-                if version not in versions:
-                    problem = f"tag '{name}' points at missing v{version} (run: hoflon store gc)"
-                    results.append(VerifyResult(f"{p}/{k}:{name}", False, problem))
-        return results
-
-    def _verify_one(self, plant: str, kind: str, version: int) -> VerifyResult:
-        target = artifact_id(plant, kind, version)
-        try:
-            self._load(plant, kind, version, verify=True)
-        except ArtifactError as err:
-            return VerifyResult(target, False, str(err))
-        except OSError as err:
-            return VerifyResult(target, False, f"cannot read {target}: {err.strerror or err}")
-        return VerifyResult(target, True, None)
+        return maintenance.verify(self, ref, kind, plant)

@@ -1,0 +1,169 @@
+"""Which models a job uses, and loading them once: the lineage rule lives here.
+
+The rule: a HOFLON controller's critic and AAE come from one dataset, and the dataset a rollout
+or a shadow replay is compared with is the one its models were trained on. ``latest`` takes the
+newest models that satisfy it; explicit versions must satisfy it too. Loading checks every
+model belongs to the plant and has the features the plant defines.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from hoflon_cli.errors import ArtifactError, StoreError
+from hoflon_cli.plants.base import PlantSpec
+from hoflon_cli.plants.definition import PlantDefinition
+from hoflon_cli.store import Artifact, ArtifactStore
+
+__all__ = ["ModelChoice", "NEEDED", "resolve_models", "load_critic_and_aae", "load_iql"]
+
+NEEDED: dict[str, tuple[str, ...]] = {
+    "hoflon": ("critic", "aae"),
+    "iql": ("iql",),
+    "pi": (),
+    "oracle": (),
+}
+"""The model kinds each strategy needs."""
+
+
+@dataclass(frozen=True)
+class ModelChoice:
+    """Which artifacts a rollout uses (all verified, all of one plant and one dataset)."""
+
+    dataset: Artifact
+    critic: Artifact | None = None
+    aae: Artifact | None = None
+    iql: Artifact | None = None
+
+    def ids(self) -> dict[str, str]:
+        """Artifact ids by role, for the manifest."""
+        named = {"dataset": self.dataset, "critic": self.critic, "aae": self.aae, "iql": self.iql}
+        return {role: art.id for role, art in named.items() if art is not None}
+
+
+def _dataset_of(artifact: Any) -> str | None:
+    parents = [p for p in artifact.parents if "/dataset/" in p]
+    return parents[0] if parents else None
+
+
+def _newest_on(store: ArtifactStore, kind: str, plant_id: str, dataset_id: str) -> Any:
+    candidates = [a for a in store.list(kind=kind, plant=plant_id) if _dataset_of(a) == dataset_id]
+    if not candidates:
+        # listings skip artifacts whose manifest cannot be read; name such a one rather than
+        # telling the user to train a model that is there but unreadable
+        broken = [
+            r for r in store.verify(kind=kind, plant=plant_id) if not r.ok and ":" not in r.id
+        ]
+        if broken:
+            raise ArtifactError(broken[-1].problem or f"{broken[-1].id} cannot be read")
+        return None
+    return store.resolve(f"v{max(a.version for a in candidates)}", kind=kind, plant=plant_id)
+
+
+def _command(kind: str, spec: PlantSpec, dataset_id: str | None) -> str:
+    dataset = f" --dataset {dataset_id}" if dataset_id else ""
+    return f"hoflon train-{kind} --plant {spec.short}{dataset}"
+
+
+def resolve_models(
+    store: ArtifactStore,
+    spec: PlantSpec,
+    strategy: str,
+    *,
+    artifact: str = "latest",
+    critic: str | None = None,
+    aae: str | None = None,
+    iql: str | None = None,
+) -> ModelChoice:
+    """Pick the artifacts of a strategy.
+
+    ``artifact="latest"`` takes the newest model(s) of the strategy and, for HOFLON, the newest
+    AAE trained on the same dataset as the newest critic. Any other ``artifact`` names a dataset
+    (vN, tag or id): the newest models trained on it. ``critic``/``aae``/``iql`` pick explicit
+    versions; all chosen models must share one dataset.
+
+    Raises:
+        StoreError: naming the command to run when something is missing or mismatched.
+    """
+    short = spec.short
+    if store.latest("dataset", spec.id, verify=False) is None:
+        raise StoreError(
+            f"no dataset for {spec.id} yet; run: hoflon generate-data --plant {short} --runs 100"
+        )
+    dataset_id: str | None = None
+    if artifact != "latest":
+        dataset_id = store.resolve(artifact, kind="dataset", plant=spec.id).id
+    explicit = {"critic": critic, "aae": aae, "iql": iql}
+    needed = NEEDED[strategy]
+    chosen: dict[str, Any] = {}
+    for kind in needed:
+        ref = explicit[kind]
+        if ref is not None:
+            chosen[kind] = store.resolve(ref, kind=kind, plant=spec.id)
+    for kind in needed:
+        if kind in chosen:
+            continue
+        anchor = dataset_id or next((_dataset_of(a) for a in chosen.values()), None)
+        if anchor is None:
+            newest = store.latest(kind, spec.id)
+            if newest is None:
+                raise StoreError(
+                    f"no {kind} artifact for {spec.id} yet; run: {_command(kind, spec, None)}"
+                )
+            chosen[kind] = newest
+            dataset_id = _dataset_of(newest)
+        else:
+            found = _newest_on(store, kind, spec.id, anchor)
+            if found is None:
+                raise StoreError(
+                    f"no {kind} artifact trained on {anchor}; run: {_command(kind, spec, anchor)}"
+                )
+            chosen[kind] = found
+            dataset_id = anchor
+    origins = {kind: _dataset_of(art) for kind, art in chosen.items()}
+    if len(set(origins.values())) > 1:
+        detail = ", ".join(f"{chosen[k].id} on {d}" for k, d in origins.items())
+        raise StoreError(f"the chosen models were trained on different datasets ({detail})")
+    if origins:
+        dataset_id = next(iter(origins.values()))
+    if dataset_id is None:
+        dataset = store.latest("dataset", spec.id)
+    else:
+        try:
+            dataset = store.resolve(dataset_id, kind="dataset", plant=spec.id)
+        except ArtifactError:  # it is there but corrupt or tampered with: say so
+            raise
+        except StoreError:
+            raise StoreError(
+                f"the dataset {dataset_id} the models were trained on is no longer in the store"
+            ) from None
+    return ModelChoice(dataset=dataset, **chosen)
+
+
+def load_critic_and_aae(plant: PlantDefinition, models: ModelChoice) -> tuple[Any, Any]:
+    """The frozen critic and AAE of ``models``, checked against the plant's features.
+
+    Raises:
+        ArtifactError: A model of another plant, or with features the plant does not define.
+    """
+    from hoflon_cli.learn.aae import AdversarialAutoencoder
+    from hoflon_cli.learn.critic import QCritic
+
+    spec = plant.spec
+    critic = QCritic.load(models.critic.path, plant=spec.id, features=spec.critic_features)
+    aae = AdversarialAutoencoder.load(models.aae.path, plant=spec.id)
+    allowed = (tuple(spec.aae_features), tuple(spec.aae_features_with_integrators))
+    if tuple(aae.features) not in allowed:
+        raise ArtifactError(
+            f"{models.aae.id} has features {list(aae.features)} unknown to {spec.id}"
+        )
+    return critic, aae
+
+
+def load_iql(plant: PlantDefinition, models: ModelChoice) -> Any:
+    """The frozen IQL policy model of ``models``, checked against the plant's state features."""
+    from hoflon_cli.learn.iql import IQLPolicyModel
+
+    spec = plant.spec
+    return IQLPolicyModel.load(models.iql.path, plant=spec.id, features=spec.state_features)

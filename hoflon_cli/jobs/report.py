@@ -1,0 +1,272 @@
+"""The report job: which artifacts a report reads (selection and lineage), then the report.
+
+A report shows the newest rollout of every strategy (or the rollouts named), the dataset they
+were evaluated against (the rollouts' lineage, else the newest dataset) and the models they
+used. :func:`report` gathers and verifies them, reads their files and commits a report
+artifact written by :func:`hoflon_cli.report.build.write_report` — so a failure at any point
+leaves the store unchanged.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from hoflon_cli.errors import ArtifactError, HoflonError, StoreError
+from hoflon_cli.jobs.store import Commit
+from hoflon_cli.plants.base import PlantSpec
+from hoflon_cli.plants.definition import PlantDefinition
+from hoflon_cli.report.summary import (
+    EPISODES_FILE,
+    MODEL_FIGURES,
+    MODEL_KINDS,
+    REPORT_HTML,
+    REPORT_MARKDOWN,
+    STEPS_FILE,
+    ReportInputs,
+    RolloutData,
+    rollout_data,
+    rollout_labels,
+    rollout_strategy,
+    strategy_rank,
+)
+from hoflon_cli.store import Artifact, ArtifactStore, parse_artifact_id
+
+__all__ = ["Report", "missing_message", "gather_inputs", "load_rollout", "report"]
+
+
+@dataclass(frozen=True)
+class Report:
+    """A committed report artifact and its summary."""
+
+    artifact: Artifact
+    summary: dict[str, Any]
+    """The content of its ``summary.json``."""
+
+    @property
+    def html_path(self) -> Path:
+        """The self-contained HTML report."""
+        return self.artifact.file(REPORT_HTML)
+
+    @property
+    def markdown_path(self) -> Path:
+        """The Markdown report (figures beside it)."""
+        return self.artifact.file(REPORT_MARKDOWN)
+
+
+def missing_message(store: ArtifactStore, spec: PlantSpec) -> str:
+    """The one-line "nothing to report" error naming the commands still to run."""
+    short = spec.short
+    steps = []
+    if store.latest("dataset", spec.id, verify=False) is None:
+        steps.append(f"hoflon generate-data --plant {short}")
+    for kind in ("critic", "aae"):
+        if store.latest(kind, spec.id, verify=False) is None:
+            steps.append(f"hoflon train-{kind} --plant {short}")
+    steps.append(f"hoflon control --plant {short} --policy hoflon")
+    return f"nothing to report for {short}: no rollout yet — run: " + ", then ".join(steps)
+
+
+def _lineage_ids(artifact: Artifact, kind: str) -> list[str]:
+    """Ids of ``kind`` artifacts an artifact names: ``extra.artifacts[kind]``, then its parents."""
+    ids: list[str] = []
+    named = (artifact.extra.get("artifacts") or {}).get(kind)
+    for value in named if isinstance(named, list) else [named]:
+        if value:
+            ids.append(str(value))
+    for parent in artifact.parents:
+        parsed = parse_artifact_id(parent)
+        if parsed is not None and parsed[1] == kind and parent not in ids:
+            ids.append(parent)
+    return ids
+
+
+def _resolve_named(
+    store: ArtifactStore, ref: str, kind: str, owner: str, warnings: list[str]
+) -> Artifact | None:
+    """Resolve an id a manifest names; a missing one becomes a warning, a corrupt one an error."""
+    try:
+        return store.resolve(ref, kind=kind)
+    except ArtifactError:
+        raise
+    except StoreError:
+        warnings.append(f"{owner} names {kind} {ref}, which is no longer in the store")
+        return None
+
+
+def _select_rollouts(store: ArtifactStore, spec: PlantSpec, refs: Sequence[str]) -> list[Artifact]:
+    if refs:
+        chosen: dict[str, Artifact] = {}
+        for ref in refs:
+            artifact = store.resolve(ref, kind="rollout", plant=spec.id)
+            chosen.setdefault(artifact.id, artifact)
+        return list(chosen.values())
+    newest: dict[str, Artifact] = {}
+    for artifact in store.list(kind="rollout", plant=spec.id):
+        strategy = rollout_strategy(artifact)
+        if strategy not in newest or artifact.version > newest[strategy].version:
+            newest[strategy] = artifact
+    ordered = sorted(newest.items(), key=lambda item: (strategy_rank(item[0]), item[0]))
+    return [store.resolve(artifact.id, kind="rollout") for _, artifact in ordered]
+
+
+def _choose_dataset(
+    store: ArtifactStore, spec: PlantSpec, rollouts: Sequence[Artifact], warnings: list[str]
+) -> Artifact:
+    counts: Counter[str] = Counter()
+    for rollout in rollouts:
+        ids = _lineage_ids(rollout, "dataset")
+        if not ids:  # a rollout that names only its models: follow them to their dataset
+            for kind in MODEL_KINDS:
+                for model_id in _lineage_ids(rollout, kind):
+                    model = _resolve_named(store, model_id, kind, rollout.id, [])
+                    if model is not None:
+                        ids += [i for i in _lineage_ids(model, "dataset") if i not in ids]
+        counts.update(set(ids[:1]))
+
+    def preference(item: tuple[str, int]) -> tuple[int, int]:
+        parsed = parse_artifact_id(item[0])
+        return (-item[1], -(parsed[2] if parsed else 0))  # most used, then newest
+
+    for dataset_id, _ in sorted(counts.items(), key=preference):
+        dataset = _resolve_named(store, dataset_id, "dataset", "a rollout", warnings)
+        if dataset is None:
+            continue
+        if len(counts) > 1:
+            others = ", ".join(sorted(set(counts) - {dataset.id}))
+            warnings.append(
+                f"the rollouts were evaluated against different datasets; Historical uses "
+                f"{dataset.id} (also named: {others})"
+            )
+        return dataset
+    latest = store.latest("dataset", spec.id)
+    if latest is None:
+        raise HoflonError(
+            f"nothing to report for {spec.short}: no dataset — run: hoflon generate-data "
+            f"--plant {spec.short}"
+        )
+    warnings.append(f"no rollout names its dataset; Historical uses the newest, {latest.id}")
+    return latest
+
+
+def gather_inputs(
+    store: ArtifactStore, plant: PlantDefinition, rollout_refs: Sequence[str] = ()
+) -> ReportInputs:
+    """Resolve (and verify) every artifact a report of ``plant`` reads.
+
+    Args:
+        store: The artifact store.
+        plant: The plant's definition.
+        rollout_refs: Rollouts to report (full ids, ``vN``, tags); empty for the newest
+            rollout of every strategy.
+
+    Raises:
+        HoflonError: nothing to report (one line naming the commands to run).
+        StoreError: an unknown ``rollout_refs`` entry; ArtifactError for a corrupt artifact.
+    """
+    spec = plant.spec
+    warnings: list[str] = []
+    rollouts = _select_rollouts(store, spec, rollout_refs)
+    if not rollouts:
+        raise HoflonError(missing_message(store, spec))
+    dataset = _choose_dataset(store, spec, rollouts, warnings)
+    models: dict[str, tuple[Artifact, ...]] = {}
+    for kind in MODEL_KINDS:
+        found: dict[str, Artifact] = {}
+        for rollout in rollouts:
+            for ref in _lineage_ids(rollout, kind):
+                if ref in found:
+                    continue
+                model = _resolve_named(store, ref, kind, rollout.id, warnings)
+                if model is not None:
+                    found[model.id] = model
+        if found:
+            models[kind] = tuple(found.values())
+    return ReportInputs(
+        plant=plant,
+        rollouts=tuple(rollouts),
+        dataset=dataset,
+        models=models,
+        selection="explicit" if rollout_refs else "newest per strategy",
+        warnings=tuple(warnings),
+    )
+
+
+def _read_parquet(artifact: Artifact, name: str) -> pd.DataFrame:
+    try:
+        return pd.read_parquet(artifact.file(name))
+    except ArtifactError:
+        raise
+    except (OSError, ValueError) as err:
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise ArtifactError(f"cannot read {name} of {artifact.id} ({first})") from None
+
+
+def load_rollout(artifact: Artifact, spec: PlantSpec, label: str | None = None) -> RolloutData:
+    """Read a rollout's ``episodes.parquet`` and ``steps.parquet`` (whichever it has).
+
+    Raises:
+        ArtifactError: unreadable payload, or neither file holds what the table needs.
+    """
+    files = artifact.files
+    episodes = _read_parquet(artifact, EPISODES_FILE) if EPISODES_FILE in files else None
+    steps = _read_parquet(artifact, STEPS_FILE) if STEPS_FILE in files else None
+    return rollout_data(artifact, spec, episodes, steps, label)
+
+
+def _model_figures(inputs: ReportInputs) -> dict[str, tuple[str, Path]]:
+    """The first diagnostic figure each model kind's artifacts carry."""
+    found: dict[str, tuple[str, Path]] = {}
+    for kind, name in MODEL_FIGURES.items():
+        for model in inputs.models.get(kind, ()):
+            if name in model.files:
+                found[kind] = (model.id, model.file(name))
+                break
+    return found
+
+
+def report(
+    store: ArtifactStore, plant: PlantDefinition, rollout_refs: Sequence[str] = ()
+) -> Report:
+    """Gather, summarize, draw and commit a report artifact of ``plant``.
+
+    The artifact holds ``report.md``, ``report.html`` (self-contained), the PNG figures and
+    ``summary.json``; its parents are every artifact the report read.
+
+    Raises:
+        HoflonError: nothing to report; StoreError/ArtifactError/DatasetError for bad inputs.
+    """
+    from hoflon_cli.data.io import DATASET_FILE, read_dataset
+    from hoflon_cli.report.build import report_metrics, write_report
+
+    spec = plant.spec
+    inputs = gather_inputs(store, plant, rollout_refs)
+    commit = Commit(store, "report", spec.id)
+    historical, _ = read_dataset(inputs.dataset.file(DATASET_FILE), spec)
+    labels = rollout_labels(list(inputs.rollouts))
+    rollouts = [
+        load_rollout(artifact, spec, label)
+        for artifact, label in zip(inputs.rollouts, labels, strict=True)
+    ]
+    config = {
+        "plant": spec.id,
+        "selection": inputs.selection,
+        "rollouts": [r.artifact.id for r in rollouts],
+        "dataset": inputs.dataset.id,
+    }
+    written: dict[str, Any] = {}
+
+    def fill(writer: Any) -> None:
+        summary = write_report(writer.path, inputs, historical, rollouts, _model_figures(inputs))
+        writer.metrics.update(report_metrics(summary))
+        writer.extra.update({"figures": [f["file"] for f in summary["figures"]]})
+        written["summary"] = summary
+
+    parents = [artifact.id for artifact in inputs.artifacts]
+    artifact = commit.write(fill, config=config, seed=None, parents=parents)
+    return Report(artifact=artifact, summary=written["summary"])

@@ -1,0 +1,183 @@
+"""Training jobs: a dataset in, a frozen model artifact out (critic, AAE or IQL).
+
+All three share one flow (:func:`train`): the effective config (the plant's defaults, a profile,
+a user file), the dataset (validated), the writability check, the training, then the model, its
+diagnostic figures and its manifest written atomically. Nothing is written when a step fails.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from hoflon_cli.errors import HoflonError
+from hoflon_cli.jobs.data import load_dataset
+from hoflon_cli.jobs.store import Commit, ProgressFactory, no_progress
+from hoflon_cli.plants.base import PlantSpec
+from hoflon_cli.plants.definition import PlantDefinition
+from hoflon_cli.store import Artifact, ArtifactStore
+
+__all__ = ["TrainResult", "KINDS", "train"]
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """A committed model artifact."""
+
+    artifact: Artifact
+    dataset: str
+    """Where the training data came from (artifact id or file)."""
+    metrics: dict[str, Any]
+
+
+def _physical(spec: PlantSpec) -> tuple[dict[str, str], dict[str, Callable[[Any], Any]]]:
+    """Units and dataset->physical transforms for figure axes, from the plant's signal spec."""
+    units = {s.name: s.unit for s in spec.signals}
+    transforms = {s.name: s.to_physical for s in spec.signals}
+    units["time_min"] = "min"
+    return units, transforms
+
+
+def _critic_figures(model: Any, frame: Any, spec: PlantSpec, directory: Path) -> list[str]:
+    from hoflon_cli.report.figures import (
+        critic_surface_figure,
+        representative_state,
+        save_figure,
+    )
+
+    actions = [s.name for s in spec.actions]
+    if len(actions) != 2:  # a 2-D surface only makes sense for two actions (the poly plant)
+        return []
+    units, transforms = _physical(spec)
+    fig = critic_surface_figure(
+        model,
+        representative_state(frame, spec.critic_features),
+        actions,
+        low=spec.action_low,
+        high=spec.action_high,
+        data_actions=frame[actions].to_numpy(),
+        units=units,
+        transforms=transforms,
+        title=f"{spec.title}: Q̂ over the action space (median state at mid-episode)",
+    )
+    save_figure(fig, directory / "critic_surface.png", dpi=120)
+    return ["critic_surface.png"]
+
+
+def _aae_figures(model: Any, frame: Any, spec: PlantSpec, directory: Path) -> list[str]:
+    from hoflon_cli.report.figures import reconstruction_figure, save_figure
+
+    units, transforms = _physical(spec)
+    held_out = int(frame["run_id"].max())
+    fig = reconstruction_figure(
+        model,
+        frame[frame["run_id"] == held_out],
+        units=units,
+        transforms=transforms,
+        title=f"{spec.title}: AAE reconstruction of held-out run {held_out}",
+    )
+    save_figure(fig, directory / "aae_reconstruction.png", dpi=120)
+    return ["aae_reconstruction.png"]
+
+
+KINDS = ("critic", "aae", "iql")
+"""The model kinds a training job makes."""
+
+
+@dataclass(frozen=True)
+class _Kind:
+    """How one model kind is configured, trained and illustrated."""
+
+    config: type
+    trainer: Callable[..., tuple[Any, dict[str, Any]]]
+    total: Callable[[Any, PlantSpec], int | None]
+    """Progress steps of a training (trees, epochs or IQL stages)."""
+    figures: Callable[[Any, Any, PlantSpec, Path], list[str]]
+
+
+def _kind(kind: str) -> _Kind:
+    """The trainer of ``kind`` (imported only when it trains: torch and xgboost are heavy)."""
+    if kind == "critic":
+        from hoflon_cli.learn import critic
+
+        return _Kind(critic.CriticConfig, critic.train_critic, _trees, _critic_figures)
+    if kind == "aae":
+        from hoflon_cli.learn import aae
+
+        return _Kind(aae.AAEConfig, aae.train_aae, _epochs, _aae_figures)
+    if kind == "iql":
+        from hoflon_cli.learn import iql
+
+        return _Kind(iql.IQLConfig, iql.train_iql, _iql_stages, _no_figures)
+    raise HoflonError(f"unknown model kind {kind!r} (known: {', '.join(KINDS)})")
+
+
+def _trees(config: Any, spec: PlantSpec) -> int:
+    return int(config.n_estimators)
+
+
+def _epochs(config: Any, spec: PlantSpec) -> int:
+    return int(config.epochs)
+
+
+def _iql_stages(config: Any, spec: PlantSpec) -> int:
+    from hoflon_cli.learn.iql import iql_stage_count
+
+    return iql_stage_count(config, spec.n_actions)
+
+
+def _no_figures(model: Any, frame: Any, spec: PlantSpec, directory: Path) -> list[str]:
+    return []
+
+
+def train(
+    store: ArtifactStore,
+    plant: PlantDefinition,
+    kind: str,
+    *,
+    dataset: str = "latest",
+    config_path: Path | None = None,
+    seed: int = 0,
+    profile: str | None = None,
+    progress: ProgressFactory = no_progress,
+) -> TrainResult:
+    """Train a ``kind`` model ("critic", "aae" or "iql") on a dataset and commit it.
+
+    Raises:
+        HoflonError: An unknown kind or config key, a bad dataset or reference, a store that
+            cannot take the artifact (all before the training).
+    """
+    from hoflon_cli.config import config_to_dict, load_config
+    from hoflon_cli.learn.features import library_versions
+
+    how = _kind(kind)
+    spec = plant.spec
+    config = load_config(how.config, plant, kind, path=config_path, profile=profile)
+    data = load_dataset(store, dataset, spec)
+    commit = Commit(store, kind, spec.id)
+    with progress(f"{spec.short}: {kind}", how.total(config, spec)) as advance:
+
+        def report(i: int, **fields: Any) -> None:
+            advance(1, **fields)
+
+        model, metrics = how.trainer(data.frame, spec, config, seed, progress=report)
+
+    def fill(writer: Any) -> None:
+        model.save(writer.path)
+        figures = how.figures(model, data.frame, spec, writer.path)
+        writer.metrics.update(metrics)
+        writer.extra.update(
+            {
+                "dataset": data.source,
+                "profile": profile,
+                "config_file": str(config_path) if config_path else None,
+                "libraries": library_versions(torch=(kind == "aae")),
+                "figures": figures,
+            }
+        )
+
+    parents = [data.artifact.id] if data.artifact is not None else []
+    artifact = commit.write(fill, config=config_to_dict(config), seed=seed, parents=parents)
+    return TrainResult(artifact, data.source, metrics)
