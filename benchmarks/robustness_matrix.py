@@ -197,19 +197,13 @@ paper's dataset and critic. A ``base`` store given to :func:`prepare` must hold 
 (the conftest toy store does)."""
 BASE_ARTIFACTS = {POLY: ("dataset", "critic", "aae", "iql"), PAPER: ("dataset", "critic")}
 """The v1 artifacts :data:`BASE_COMMANDS` make (and a ``base`` store must hold)."""
-ROLLOUT_COMMANDS: list[tuple[str, ...]] = [
-    ("control", "--plant", "poly", "--policy", "pi", "--episodes", "1", "--steps", "4", *SMALL),
-    ("control", "--plant", "poly", "--policy", "hoflon", "--episodes", "1", "--steps", "4", *SMALL),
-    ("report", "--plant", "poly"),
-]
-"""Added to every prepared store: poly rollouts v1 (PI) and v2 (HOFLON), and report v1."""
 
 
 def prepare(root: Path, env: dict[str, str], base: Path | None = None) -> tuple[Path, Path]:
     """Build the prepared store and input files under ``root``; returns (store, inputs).
 
     Without ``base`` the store is built from nothing (:data:`BASE_COMMANDS`); with it, ``base``
-    is copied (it is not changed). Either way :data:`ROLLOUT_COMMANDS` then add the rollouts and
+    is copied (it is not changed). Either way :func:`_add_rollouts` then adds the rollouts and
     the report.
     """
     import pandas as pd
@@ -232,8 +226,7 @@ def prepare(root: Path, env: dict[str, str], base: Path | None = None) -> tuple[
     else:
         for args in BASE_COMMANDS:
             _checked(store, env, *args)
-    for args in ROLLOUT_COMMANDS:
-        _checked(store, env, *args)
+    _add_rollouts(store)
     shutil.copy(slot(store, POLY, "dataset") / "data.parquet", inputs / "good.parquet")
     shutil.copy(slot(store, PAPER, "dataset") / "data.parquet", inputs / "paper.parquet")
     os.chmod(inputs / "good.parquet", 0o644)
@@ -244,6 +237,22 @@ def prepare(root: Path, env: dict[str, str], base: Path | None = None) -> tuple[
     for path in [root, inputs, *inputs.iterdir()]:  # readable by uid 65534 in readonly cases
         os.chmod(path, 0o755 if path.is_dir() else 0o644)
     return store, inputs
+
+
+def _add_rollouts(store: Path) -> None:
+    """Poly rollouts v1 (PI) and v2 (HOFLON, 1 episode of 4 steps, profile small) and report v1.
+
+    Made in this process through the jobs the commands call (no interpreter start-ups).
+    """
+    from hoflon_cli.jobs.control import control
+    from hoflon_cli.jobs.report import report
+    from hoflon_cli.jobs.store import open_store
+    from hoflon_cli.plants import POLY as POLY_PLANT
+
+    artifacts = open_store(store)
+    for strategy in ("pi", "hoflon"):
+        control(artifacts, POLY_PLANT, strategy, episodes=1, steps=4, profile="small")
+    report(artifacts, POLY_PLANT)
 
 
 def slot(store: Path, plant: str, kind: str, version: int = 1) -> Path:
@@ -822,67 +831,33 @@ def build_cases() -> list[Case]:
 FAST_CASES: frozenset[tuple[str, str]] = frozenset(
     (command, name)
     for command, names in {
-        "simulate": ["unknown option", "action out of bounds", "--out write fails half-way"],
+        "simulate": ["unknown option"],
         "generate-data": [
-            "runs not a number",
-            "corrupt tags file",
             "store without write permission",
             "write fails half-way (file size limit)",
             "killed (SIGKILL) while writing",
         ],
         "train-critic": [
             "NaN value",
-            "unknown dataset version",
             "tampered dataset (hash mismatch)",
-            "config: unknown key",
-            "store without write permission",
             "killed (SIGKILL) while writing",
         ],
-        "train-aae": [
-            "truncated Parquet",
-            "other plant's dataset artifact",
-            "manifest naming a path outside",
-            "seed not a number",
-            "store without write permission",
-            "killed (SIGKILL) while writing",
-        ],
-        "train-iql": [
-            "duplicated run",
-            "artifact of another kind",
-            "payload replaced by a symlink",
-            "unknown profile",
-            "store without write permission",
-            "killed (SIGKILL) while writing",
-        ],
+        "train-aae": ["manifest naming a path outside"],
+        "train-iql": ["payload replaced by a symlink"],
         "control": [
             "other plant's critic",
-            "tampered AAE weights",
-            "zero episodes",
-            "config: wrong type",
             "store without write permission",
             "killed (SIGKILL) while writing a PI rollout",
         ],
-        "report": [
-            "dataset given as a rollout",
-            "tampered rollout",
-            "unknown option",
-            "store without write permission",
-            "killed (SIGKILL) while writing",
-        ],
-        "store": [
-            "show: unknown version",
-            "verify: tampered file",
-            "tag: tampered artifact",
-            "rm: a parent without --force",
-            "gc: negative age",
-            "tag: store without write permission",
-        ],
+        "report": ["tampered rollout", "killed (SIGKILL) while writing"],
+        "store": ["verify: tampered file", "rm: a parent without --force"],
     }.items()
     for name in names
 )
-"""``--fast``: per command (where it applies) a bad dataset file, a bad reference, a tampered
-artifact, a bad option, a read-only store and a SIGKILL mid-write, plus a few writes that fail
-half-way. SIGINT cases are left to the full matrix: CPython drops a KeyboardInterrupt
+"""``--fast``: one case of every kind of failure, spread over the commands: a bad option, a bad
+dataset file, a bad or foreign reference, a tampered artifact, a read-only store, a write that
+fails half-way, and a SIGKILL mid-write (the in-process suite covers the same inputs command by
+command; these go through the real console script). SIGINT cases are left to the full matrix: CPython drops a KeyboardInterrupt
 raised inside a weakref callback ("Exception ignored in ..."), so an interrupt that lands there is
 lost, the command commits and exits 0, and such a case fails now and then."""
 

@@ -29,24 +29,26 @@ def test_bring_your_own_data_rejects_a_bad_csv(tmp_path) -> None:
     assert not (tmp_path / "out.parquet").exists()
 
 
-def test_historian_example_runs_end_to_end(tmp_path) -> None:
-    """import-data -> train -> shadow through the CLI, then the shadow's verdict on the simulator."""
-    done = subprocess.run(
-        [
-            sys.executable,
-            str(EXAMPLES / "historian_shadow.py"),
-            "--small",
-            "--workdir",
-            str(tmp_path),
-        ],
-        capture_output=True,
-        text=True,
-        cwd=tmp_path,
-    )
-    assert done.returncode == 0, done.stdout + done.stderr
-    assert "predicted improvement is confirmed by the simulator" in done.stdout
-    assert "predicted improvement: mean Q̂(a*) - Q̂(a) = +" in done.stdout  # a positive gain
+def test_historian_example_runs_end_to_end(tmp_path, capsys, cli) -> None:
+    """import-data -> train -> shadow through the CLI, then the shadow's verdict on the simulator.
+
+    The example's own ``main`` runs in this process, its ``hoflon`` commands through the
+    in-process CLI runner (the same app a console script runs, without an interpreter start-up
+    per command; ``bring_your_own_data.py`` above covers running an example as a script).
+    """
+    module = runpy.run_path(str(EXAMPLES / "historian_shadow.py"))
+
+    def hoflon(store, *args):
+        print("$ hoflon " + " ".join(args))
+        return cli.json_out(cli(store, *args, json=True))
+
+    module["main"].__globals__["hoflon"] = hoflon
+    code = module["main"](["--small", "--workdir", str(tmp_path)])
+    out = capsys.readouterr().out
+    assert code == 0, out
+    assert "predicted improvement is confirmed by the simulator" in out
+    assert "predicted improvement: mean Q̂(a*) - Q̂(a) = +" in out  # a positive gain
     for run in (17, 18, 19):  # the last 3 of the 20 start-ups, each checked in closed loop
-        assert f"run {run}: logged PI" in done.stdout and "NOT better" not in done.stdout
-    assert "HOFLON's action equals the shadow's recommendation" in done.stdout
+        assert f"run {run}: logged PI" in out and "NOT better" not in out
+    assert "HOFLON's action equals the shadow's recommendation" in out
     assert (tmp_path / "store" / "r101-reactor" / "shadow").is_dir()

@@ -79,18 +79,9 @@ def test_the_fast_subset_names_real_cases_and_covers_every_command() -> None:
     names = {(c.command, c.name) for c in ALL_CASES}
     assert sorted(matrix.FAST_CASES - names) == []  # no stale names
     assert len(FAST) == len(matrix.FAST_CASES)
-    assert {c.command for c in FAST} == {c.command for c in ALL_CASES}
+    assert {c.command for c in FAST} == {c.command for c in ALL_CASES}  # every command
+    # every kind of failure but SIGINT (see FAST_CASES) at least once
+    assert {c.mode for c in FAST} == {"error", "readonly", "fsize", "kill"}
     writers = {c.command for c in ALL_CASES if c.mode == "kill"}  # the artifact-writing ones
-    covered = {mode: {c.command for c in FAST if c.mode == mode} for mode in ("readonly", "kill")}
-    assert covered["readonly"] == writers | {"store"}
-    assert covered["kill"] == writers
-    assert {c.command for c in FAST if c.mode == "fsize"} >= {"simulate", "generate-data"}
-    assert {c.mode for c in FAST} <= {
-        "error",
-        "readonly",
-        "fsize",
-        "kill",
-    }  # no SIGINT: see FAST_CASES
-    for command in {c.command for c in ALL_CASES}:
-        assert any(c.mode == "error" for c in FAST if c.command == command), command
-    assert len(FAST) * 6 < len(ALL_CASES)  # a subset, not the matrix
+    assert len({c.command for c in FAST if c.mode == "kill"}) >= 3
+    assert {c.command for c in FAST if c.mode == "kill"} <= writers

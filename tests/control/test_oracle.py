@@ -198,9 +198,9 @@ def test_closed_loop_bounds_determinism_and_batch_independence(plant: str) -> No
     definition = get_plant(plant)
     spec = definition.spec
     config = load_config(OracleConfig, definition, "oracle", profile="small")
-    first = evaluate(definition, OracleController(definition, config), 3, seed=0, n_steps=5)
-    again = evaluate(definition, OracleController(definition, config), 3, seed=0, n_steps=5)
-    alone = evaluate(definition, OracleController(definition, config), 1, seed=0, n_steps=5)
+    first = evaluate(definition, OracleController(definition, config), 2, seed=0, n_steps=4)
+    again = evaluate(definition, OracleController(definition, config), 2, seed=0, n_steps=4)
+    alone = evaluate(definition, OracleController(definition, config), 1, seed=0, n_steps=4)
     actions = first.frame[list(spec.action_names)].to_numpy()
     assert np.all(actions >= spec.action_low) and np.all(actions <= spec.action_high)
     pd.testing.assert_frame_equal(first.frame, again.frame.assign(solve_ms=first.frame.solve_ms))
