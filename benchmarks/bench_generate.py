@@ -1,6 +1,6 @@
 """Benchmark: wall time of generate_dataset (100 runs per plant) at jobs=1 and jobs=2.
 
-Also reports the historical statistics of the generated data (SPEC 7) and, for comparison,
+Also reports the historical statistics of the generated data (docs/method.md §7) and, for comparison,
 the time of the poly BDF reference integrator on a few runs. Prints one JSON object.
 
 Usage: .venv/bin/python benchmarks/bench_generate.py [--runs 100] [--seed 0] [--bdf-runs 2]

@@ -280,7 +280,7 @@ def main() -> None:
 
 _CORRIDOR_PAPER = (3.0 / 64.0, 0.4 / 7.0, 0.8 / 9.0)
 _AUTHORS: dict[str, dict[str, Any]] = {
-    # SPEC 6: the authors' code (weights, φ_lat space, schedule, portfolio)
+    # docs/method.md §6: the authors' code (weights, φ_lat space, schedule, portfolio)
     "poly": {
         "w_q": 6.0,
         "w_ae": 0.5,
@@ -318,7 +318,7 @@ _AUTHORS_PORTFOLIO: dict[str, dict[str, Any]] = {
 
 
 def authors_config(plant: str, base: Any = None) -> Any:
-    """The authors' [control] settings of ``plant`` (SPEC 6) on top of ``base``."""
+    """The authors' [control] settings of ``plant`` (docs/method.md §6) on top of ``base``."""
     from hoflon_cli.control.config import ControlConfig
 
     base = base if base is not None else ControlConfig()

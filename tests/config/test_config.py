@@ -1,4 +1,4 @@
-"""Config loading: package defaults (SPEC 5 values), profile overlays, user files, and errors."""
+"""Config loading: package defaults (docs/method.md §5 values), profile overlays, user files, and errors."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The HOFLON objective, term by term, with numbers worked by hand (SPEC 6)."""
+"""The HOFLON objective, term by term, with numbers worked by hand (docs/method.md §6)."""
 
 from __future__ import annotations
 

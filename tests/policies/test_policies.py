@@ -109,7 +109,7 @@ def test_constant_policy_and_protocol():
         ConstantPolicy(PAPER, [0.0])
 
 
-# ---- draw order (SPEC 2.3 / 3.3), recomputed by hand -------------------------------------------
+# ---- draw order (docs/method.md §2.3 / §3.3), recomputed by hand -------------------------------------------
 def test_poly_draw_order():
     n_steps = 3
     traj = run_episodes(POLY, PIPolicy(POLY), run_generators(5, 2), n_steps=n_steps)
