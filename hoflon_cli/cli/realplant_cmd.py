@@ -34,6 +34,19 @@ PLANT_SPEC = typer.Option(
     "CSV layouts.",
 )
 INPUT = typer.Option(..., "--input", "-i", help="The historian log: a .csv or .parquet file.")
+LAYOUT = typer.Option(
+    None,
+    "--layout",
+    help="A built-in plant's log layout: authors-poly, authors-paper or hoflon "
+    "[default: recognised from the header].",
+)
+RECOMPUTE = typer.Option(
+    None,
+    "--recompute",
+    metavar="COLUMN",
+    help="Replace a derived column the log carries (e.g. int1) by its recomputation instead of "
+    "checking it; repeatable or comma-separated.",
+)
 
 
 def import_data(
@@ -41,16 +54,22 @@ def import_data(
     plant_description: str = PLANT_SPEC,
     input_path: Path = INPUT,
     tag: str = options.TAG,
+    layout: str = LAYOUT,
+    recompute: list[str] = RECOMPUTE,
 ) -> None:
-    """Validate a historian log against a plant description and store it as a dataset.
+    """Validate a plant's log and store it as a dataset, recomputing what the log does not carry.
 
-    Checks columns, units, bounds, missing values, sampling gaps and episode boundaries; every
-    problem is one line naming the column and row.
+    Checks columns, units, bounds, missing values, sampling gaps and episode boundaries, and
+    every derived column the log carries against its recomputation; every problem is one line
+    naming the column and row.
     Example: hoflon import-data --plant-spec plant.toml --input logs.csv --tag first-logs
     """
     from hoflon_cli.jobs.importing import import_data as run
 
-    result = run(open_store(ctx), plant_description, input_path, tag=tag)
+    columns = [c.strip() for item in recompute or [] for c in item.split(",") if c.strip()]
+    result = run(
+        open_store(ctx), plant_description, input_path, tag=tag, layout=layout, recompute=columns
+    )
     imported, art = result.imported, result.artifact
     data = {
         "artifact": art.id,
@@ -59,6 +78,8 @@ def import_data(
         "layout": imported.metadata["source"]["layout"],
         "tag": tag,
         "units_checked": imported.units,
+        "checked": imported.metadata["checked"],
+        "recomputed": imported.metadata["recomputed"],
         "episodes": imported.episodes,
         **result.metrics,
     }
@@ -77,12 +98,26 @@ def _render_import(result: Any, input_path: Path, tag: str | None) -> None:
             "rows",
             f"{metrics['rows']:,} ({metrics['n_runs']} episodes, {min(lengths)}–{max(lengths)} steps)",
         ),
-        ("units checked", units or "none stated by the log (the description's assumed)"),
+        (
+            "units checked",
+            units
+            or (
+                "none stated by the log (the description's assumed)"
+                if imported.description is not None
+                else "— (the plant's scaled units)"
+            ),
+        ),
+        ("checked against their recomputation", ", ".join(imported.metadata["checked"]) or "—"),
         ("cumulative reward", f"{reward['mean']:.1f} ± {reward['std']:.1f}"),
     ]
     if tag:
         rows.append(("tag", tag))
     key_value_table(f"{imported.spec.id}: imported {input_path.name}", rows)
+    by_reason: dict[str, list[str]] = {}
+    for column, reason in imported.metadata["recomputed"].items():
+        by_reason.setdefault(reason, []).append(column)
+    for reason, columns in by_reason.items():
+        err_console.print(f"recomputed {', '.join(columns)}: {reason}")
     err_console.print(f"stored in {art.path}; next: hoflon train-critic --plant {imported.spec.id}")
 
 

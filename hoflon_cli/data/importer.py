@@ -1,15 +1,26 @@
-"""Import a plant's historian log (CSV or Parquet) as a validated hoflon dataset.
+"""Import a plant's log (CSV or Parquet) as a validated hoflon dataset.
 
-Two layouts are read:
+Two kinds of log are read:
 
-* **A plant description** (:mod:`hoflon_cli.plants.description`): the log holds the plant's
-  tags in physical units. Import checks every declared column is there, that the units the log
-  states agree with the description, that every value is a finite number inside its declared
-  bounds, that episodes are contiguous blocks of rows, and (with a time column) that samples
-  are ``dt_seconds`` apart. It then scales the signals, builds the error and integrator columns
-  with the plant's loop features and computes (or reads) the reward.
-* **The authors' CSV layout of a built-in plant** (its definition's ``authors_layout``; the poly
-  file calls the monomer ``A``): already scaled, checked like any dataset file.
+* **A plant described by a file** (:mod:`hoflon_cli.plants.description`): the log holds the
+  plant's tags in physical units. Import checks every declared column is there, that the units
+  the log states agree with the description, that every value is a finite number inside its
+  declared bounds, that episodes are contiguous blocks of rows, and (with a time column) that
+  samples are ``dt_seconds`` apart, then scales the signals.
+* **A built-in plant** (scaled units), in one of its layouts: the authors' own
+  (``authors-poly``: ``run_id, time_min, A, I, R, P, T, err_P, err_T, int_err_P, int_err_T,
+  u_I, u_Tc, reward``; ``authors-paper``: ``run, step, Y1, Y2, Y3, U1 … U4, e1, e2, e3,
+  err_metric, int1 … int4, reward``), recognised by their exact header, or hoflon's
+  (``run_id``, the measurements and the actions, any derived column optional).
+
+Derived columns are recomputed, not required (:func:`derive`): from the measurements, the
+actions, the set-points and the sampling period come the step index, the time, the errors, the
+error metric, the integrators (with the rule the controller applies online, so the critic is
+trained on the features the controller will build) and the reward. A derived column the log
+does carry is checked against its recomputation (:func:`reconcile`); a disagreement is one line
+naming the column, the run and the row, unless ``recompute`` names the column, and the
+manifest records what was recomputed and why. The authors' paper-machine ``int1..int4`` hold
+each loop's integral term Ki·Σe with the run's own, unlogged Ki: they are always replaced.
 
 Units in a log. A CSV states a column's unit either in its header, ``TAG [unit]``, or in a
 units row right under the header (a row in which no cell is a number). A Parquet file states it
@@ -24,10 +35,8 @@ CSV the file's line number follows in brackets. Every problem is one
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import hashlib
-import re
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -35,6 +44,20 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pandas as pd
 
+from hoflon_cli.data.logs import (
+    RawLog,
+    check_bounds,
+    check_columns,
+    check_steps,
+    check_unit,
+    episodes_of,
+    integers,
+    normalize_unit,
+    numbers,
+    read_log,
+    run_blocks,
+    unnamed,
+)
 from hoflon_cli.errors import DatasetError
 
 if TYPE_CHECKING:
@@ -49,36 +72,14 @@ __all__ = [
     "normalize_unit",
     "import_log",
     "import_described",
-    "import_authors",
+    "import_builtin",
+    "derive",
+    "derived_columns",
+    "reconcile",
+    "layouts",
+    "detect_layout",
+    "RECOMPUTE_TOLERANCE",
 ]
-
-_HEADER_UNIT = re.compile(r"^(.*?)\s*\[([^\[\]]*)\]\s*$")
-_SUPERSCRIPTS = str.maketrans("⁰¹²³⁴⁵⁶⁷⁸⁹⁻", "0123456789-")
-_MISSING = {"", "nan", "NaN", "NAN", "NA", "N/A", "n/a", "null", "NULL", "None", "#N/A"}
-_TIME_UNITS = {"s": 1.0, "min": 60.0, "h": 3600.0}
-
-
-@dataclass(frozen=True)
-class RawLog:
-    """A log as read from disk, before validation."""
-
-    frame: pd.DataFrame
-    """Every column as read (CSV: text)."""
-    units: dict[str, str]
-    """Unit stated by the log per column (only columns that state one)."""
-    units_where: str
-    """Where the units were stated ("header", "units row (line 2)", "field metadata")."""
-    source: str
-    """The file name, for messages."""
-    line_offset: int | None
-    """File line of data row 1 (CSV), or None (Parquet)."""
-    sha256: str
-    """Hash of the file's bytes."""
-
-    def where(self, index: int) -> str:
-        """``row N`` (and the file line) of 0-based data row ``index``."""
-        row = f"row {index + 1}"
-        return row if self.line_offset is None else f"{row} (line {index + self.line_offset})"
 
 
 @dataclass(frozen=True)
@@ -99,265 +100,175 @@ class ImportedLog:
     """Units the log stated, per checked column."""
 
 
-def normalize_unit(unit: str) -> str:
-    """A unit as compared: no spaces, ``^`` or ``*``; superscript digits as digits."""
-    return re.sub(r"[\s^*]", "", str(unit).translate(_SUPERSCRIPTS))
+# ------------------------------------------------------------------------------- deriving
+
+RECOMPUTE_TOLERANCE = 1e-9
+"""A logged derived column agrees with its recomputation when every value is within this
+fraction of the column's largest magnitude (at least 1): the authors' floats round-trip exactly,
+their arithmetic is ours up to the order of a few sums."""
 
 
-def _sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with path.open("rb") as handle:
-        for chunk in iter(lambda: handle.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
+def derived_columns(spec: PlantSpec) -> tuple[str, ...]:
+    """The dataset columns an import recomputes: step, time, errors, metric, integrators, reward."""
+    computed = {"step", "time_min", "err_metric", "reward", *spec.errors, *spec.integrators}
+    return tuple(c for c in spec.columns if c in computed)
 
 
-def _is_number(text: str) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
+def derive(
+    plant: PlantDefinition,
+    observations: np.ndarray,
+    actions: np.ndarray,
+    blocks: Sequence[tuple[int, int]],
+    logged_reward: np.ndarray | None = None,
+) -> dict[str, np.ndarray]:
+    """Every derived column of the rows of ``blocks`` (one (start, end) per episode).
+
+    The errors are set-point minus measurement; the integrators follow the plant's loop rule as
+    the controller applies it online (held while the action sits on a bound, unless the rule
+    says never), so the critic is trained on the features the controller will build; the reward
+    is the plant's (or the log's own column when the plant defines none).
+    """
+    spec, n = plant.spec, len(observations)
+    errors = np.empty((n, len(spec.errors)))
+    integrators = np.empty((n, len(spec.integrators)))
+    steps = np.empty(n, dtype=np.int64)
+    reward = np.empty(n)
+    features = plant.loop_features(1)
+    for start, end in blocks:
+        features.reset(1)
+        for row in range(start, end):
+            e = features.errors(observations[row : row + 1])
+            features.advance(e, features.hold_mask(actions[row : row + 1]))
+            errors[row], integrators[row] = e[0], features.integrators[0]
+        steps[start:end] = np.arange(end - start)
+        if logged_reward is not None:
+            reward[start:end] = logged_reward[start:end]
+        else:
+            assert plant.reward is not None  # a computed reward unless the log carries one
+            reward[start:end] = plant.reward.episode(errors[start:end], actions[start:end])
+    out: dict[str, np.ndarray] = {
+        "step": steps,
+        "time_min": np.asarray(spec.time_min(steps), dtype=np.float64),
+        "reward": reward,
+    }
+    out.update({name: errors[:, j] for j, name in enumerate(spec.errors)})
+    out.update({name: integrators[:, j] for j, name in enumerate(spec.integrators)})
+    if "err_metric" in spec.columns and plant.reward is not None:
+        out["err_metric"] = plant.reward.metric(errors)
+    return out
 
 
-def read_log(path: str | Path) -> RawLog:
-    """Read a CSV or Parquet log with the units it states (module docstring).
+@dataclass(frozen=True)
+class Reconciled:
+    """What became of the derived columns a log carried."""
+
+    checked: tuple[str, ...]
+    """Columns the log carried that agree with their recomputation."""
+    recomputed: dict[str, str]
+    """Columns the log carried that were replaced by their recomputation, with the reason."""
+
+
+def reconcile(
+    raw: RawLog,
+    derived: dict[str, np.ndarray],
+    carried: dict[str, str],
+    run_of_row: np.ndarray,
+    *,
+    recompute: Sequence[str] = (),
+    replaced: dict[str, str] | None = None,
+    integrators: Sequence[str] = (),
+) -> Reconciled:
+    """Check each derived column a log carries against its recomputation.
+
+    Args:
+        raw: The log.
+        derived: Recomputed columns (dataset names).
+        carried: Dataset name -> the log's column holding it.
+        run_of_row: Each data row's run (for messages).
+        recompute: Columns the user asked to replace (``--recompute``), unchecked.
+        replaced: Columns the layout always replaces, with the reason.
+        integrators: The integrator columns (their message says why they may differ).
 
     Raises:
-        DatasetError: A missing, unreadable or empty file.
+        DatasetError: A carried column that disagrees, naming the column, the run and the row.
     """
-    path = Path(path)
-    source = path.name
-    if not path.is_file():
-        raise DatasetError(f"log file {path} does not exist")
-    if path.suffix.lower() in (".parquet", ".pq"):
-        import pyarrow as pa
-        import pyarrow.parquet as pq
-
-        try:
-            table = pq.read_table(path)
-        except (pa.ArrowException, OSError, ValueError) as err:
-            first = (str(err).strip().splitlines() or [type(err).__name__])[0]
-            raise DatasetError(f"cannot read {source} as Parquet ({first})") from None
-        units = {}
-        for f in table.schema:
-            meta = f.metadata or {}
-            unit = meta.get(b"unit", meta.get(b"units"))
-            if unit is not None:
-                units[f.name] = unit.decode("utf-8", "replace")
-        frame = table.to_pandas()
-        where = "field metadata"
-        line_offset = None
-    else:
-        try:
-            with path.open(newline="", encoding="utf-8-sig") as handle:
-                reader = csv.reader(handle)
-                header = next(reader, None)
-                second = next(reader, None)
-        except UnicodeDecodeError:
-            raise DatasetError(f"{source} is not UTF-8 text (expected a CSV file)") from None
-        if not header:
-            raise DatasetError(f"{source} is empty")
-        names, units = [], {}
-        for cell in header:
-            match = _HEADER_UNIT.match(cell)
-            name = (match.group(1) if match else cell).strip()
-            names.append(name)
-            if match:
-                units[name] = match.group(2).strip()
-        where = "header"
-        cells = [c.strip() for c in second or []]
-        units_row = any(cells) and not any(_is_number(c) for c in cells if c)
-        if units_row and second is not None:
-            where = "units row (line 2)"
-            for name, cell in zip(names, second, strict=False):
-                if cell.strip():
-                    units[name] = cell.strip()
-        if len(set(names)) != len(names):
-            dup = next(n for n in names if names.count(n) > 1)
-            raise DatasetError(f"{source}: column '{dup}' appears twice in the header")
-        try:
-            frame = pd.read_csv(
-                path,
-                header=None,
-                names=names,
-                skiprows=2 if units_row else 1,
-                dtype=str,
-                keep_default_na=False,
-                encoding="utf-8-sig",
-            )
-        except (pd.errors.ParserError, ValueError) as err:
-            first = (str(err).strip().splitlines() or [type(err).__name__])[0]
-            raise DatasetError(f"cannot read {source} as CSV ({first})") from None
-        line_offset = 3 if units_row else 2
-    if len(frame) == 0:
-        raise DatasetError(f"{source} has no data rows")
-    return RawLog(frame, units, where, source, line_offset, _sha256(path))
-
-
-# ------------------------------------------------------------------------------- checking
-
-
-def _numbers(raw: RawLog, column: str, what: str) -> np.ndarray:
-    """A column as float64; a missing, non-numeric or non-finite cell is a DatasetError."""
-    values = raw.frame[column]
-    if pd.api.types.is_bool_dtype(values.dtype):
-        raise DatasetError(f"{raw.source}: column '{column}' ({what}) holds booleans, not numbers")
-    if pd.api.types.is_numeric_dtype(values.dtype):
-        numbers = values.to_numpy(dtype=np.float64)
-        bad = ~np.isfinite(numbers)
+    replaced = dict(replaced or {})
+    hint = " (a log's integrators may follow another anti-windup rule than the controller's)"
+    checked: list[str] = []
+    recomputed: dict[str, str] = {}
+    for name, column in carried.items():
+        if name in replaced:
+            recomputed[name] = replaced[name]
+            continue
+        if name in recompute:
+            recomputed[name] = "replaced by its recomputation on request (--recompute)"
+            continue
+        logged, value = numbers(raw, column, f"derived column {name}"), derived[name]
+        scale = max(1.0, float(np.max(np.abs(value)))) if len(value) else 1.0
+        bad = np.abs(logged - value) > RECOMPUTE_TOLERANCE * scale
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
             raise DatasetError(
-                f"{raw.source}: column '{column}' ({what}), {raw.where(i)}: "
-                f"missing or non-finite value ({numbers[i]})"
+                f"{raw.source}: column '{column}' disagrees with its recomputation from the "
+                f"measurements, actions and set-points at run {run_of_row[i]}, {raw.where(i)} "
+                f"(logged {logged[i]:.10g}, recomputed {value[i]:.10g}){hint if name in integrators else ''}; "
+                f"pass --recompute {name} to replace it"
             )
-        return numbers
-    text = values.astype(str).str.strip()
-    numbers = pd.to_numeric(text.where(~text.isin(_MISSING)), errors="coerce").to_numpy(
-        dtype=np.float64
-    )
-    bad = ~np.isfinite(numbers)
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        cell = text.iloc[i]
-        problem = "missing value" if cell in _MISSING else f"{cell!r} is not a finite number"
-        raise DatasetError(f"{raw.source}: column '{column}' ({what}), {raw.where(i)}: {problem}")
-    return numbers
+        checked.append(name)
+    return Reconciled(tuple(checked), recomputed)
 
 
-def _check_columns(raw: RawLog, needed: list[tuple[str, str]]) -> None:
-    for column, what in needed:
-        if column not in raw.frame.columns:
-            shown = ", ".join(str(c) for c in list(raw.frame.columns)[:8])
-            more = " ..." if len(raw.frame.columns) > 8 else ""
+def _check_recompute(spec: PlantSpec, recompute: Sequence[str]) -> None:
+    known = derived_columns(spec)
+    for name in recompute:
+        if name not in known:
             raise DatasetError(
-                f"{raw.source} has no column '{column}' ({what}); its columns: {shown}{more}"
+                f"--recompute {name}: not a derived column of {spec.id} "
+                f"(derived: {', '.join(known)})"
             )
 
 
-def _check_unit(raw: RawLog, column: str, expected: str, what: str) -> None:
-    found = raw.units.get(column)
-    if found is None or not expected:
-        return
-    if normalize_unit(found) != normalize_unit(expected):
-        raise DatasetError(
-            f"{raw.source}: column '{column}' ({what}) is in '{found}' ({raw.units_where}), "
-            f"but the plant description says '{expected}'"
-        )
+def _metadata(spec: PlantSpec, raw: RawLog, layout: str, episodes: list, **extra: Any) -> dict:
+    from hoflon_cli import __version__
+    from hoflon_cli.data.io import DATASET_SCHEMA_VERSION
+
+    return {
+        "schema_version": DATASET_SCHEMA_VERSION,
+        "hoflon_version": __version__,
+        "plant_id": spec.id,
+        "plant_version": spec.version,
+        "plant": spec.to_dict(),
+        "n_runs": len(episodes),
+        "source": {"file": raw.source, "sha256": raw.sha256, "layout": layout},
+        "episodes": episodes,
+        **extra,
+    }
 
 
-def _check_bounds(raw: RawLog, column: str, values: np.ndarray, signal: Any) -> None:
-    for bound, bad in (
-        ("lower", values < signal.low if signal.low is not None else None),
-        ("upper", values > signal.high if signal.high is not None else None),
-    ):
-        if bad is not None and bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            limit = signal.low if bound == "lower" else signal.high
-            side = "below" if bound == "lower" else "above"
-            unit = f" {signal.unit}" if signal.unit else ""
-            raise DatasetError(
-                f"{raw.source}: column '{column}' (signal {signal.name}), {raw.where(i)}: "
-                f"{values[i]:g}{unit} is {side} the {bound} bound {limit:g}{unit} of the plant "
-                "description"
-            )
-
-
-def _times(raw: RawLog, column: str, unit: str) -> np.ndarray:
-    """Sample times in seconds (float64)."""
-    if unit != "datetime":
-        return _numbers(raw, column, "time") * _TIME_UNITS[unit]
-    values = raw.frame[column]
-    if pd.api.types.is_datetime64_any_dtype(values.dtype):
-        stamps = pd.to_datetime(values)
-    else:
-        text = values.astype(str).str.strip()
-        stamps = pd.to_datetime(text.where(~text.isin(_MISSING)), errors="coerce", utc=True)
-    bad = stamps.isna().to_numpy()
-    if bad.any():
-        i = int(np.flatnonzero(bad)[0])
-        raise DatasetError(
-            f"{raw.source}: column '{column}' (time), {raw.where(i)}: "
-            f"{str(values.iloc[i])!r} is not a date/time"
-        )
-    seconds = (stamps - stamps.iloc[0]).dt.total_seconds()
-    return seconds.to_numpy(dtype=np.float64)
-
-
-def _episodes(raw: RawLog, description: PlantDescription) -> list[tuple[str, int, int]]:
-    """(name, first row, end row) of every episode, in log order."""
-    log = description.log
-    n = len(raw.frame)
-    if log.episode:
-        labels = raw.frame[log.episode].astype(str).str.strip()
-        missing = labels.isin(_MISSING).to_numpy()
-        if missing.any():
-            i = int(np.flatnonzero(missing)[0])
-            raise DatasetError(
-                f"{raw.source}: column '{log.episode}' (episode), {raw.where(i)}: missing value"
-            )
-        values = labels.to_numpy()
-        starts = np.flatnonzero(np.r_[True, values[1:] != values[:-1]])
-    else:
-        values = np.array(["0"] * n, dtype=object)
-        starts = np.array([0])
-    ends = np.r_[starts[1:], n]
-    blocks: list[tuple[str, int, int]] = []
-    seen: dict[str, int] = {}
-    for start, end in zip(starts, ends, strict=True):
-        name = str(values[start])
-        if name in seen:
-            raise DatasetError(
-                f"{raw.source}: column '{log.episode}' (episode), {raw.where(int(start))}: "
-                f"episode '{name}' appears again after other episodes (it began at "
-                f"{raw.where(seen[name])}; the rows of an episode must be contiguous)"
-            )
-        seen[name] = int(start)
-        blocks.append((name, int(start), int(end)))
-    if not log.time:
-        return blocks
-    seconds = _times(raw, log.time, log.time_unit)
-    dt, tol = description.dt_seconds, description.log.gap_tolerance
-    out: list[tuple[str, int, int]] = []
-    for name, first, last in blocks:
-        piece, part = first, 0
-        for i in range(first + 1, last):
-            interval = seconds[i] - seconds[i - 1]
-            if interval <= 0:
-                raise DatasetError(
-                    f"{raw.source}: column '{log.time}' (time), {raw.where(i)}: time does not "
-                    f"advance ({interval:g} s after the previous row of episode '{name}')"
-                )
-            if abs(interval - dt) <= tol * dt:
-                continue
-            if log.on_gap == "split" and interval > dt:
-                out.append((f"{name}#{part}", piece, i))
-                piece, part = i, part + 1
-                continue
-            kind = "gap" if interval > dt else "short interval"
-            raise DatasetError(
-                f"{raw.source}: column '{log.time}' (time), {raw.where(i)}: {kind} of {interval:g} s "
-                f"in episode '{name}' (the sampling period is {dt:g} s)"
-            )
-        out.append((f"{name}#{part}" if part else name, piece, last))
-    return out
+def _frame(spec: PlantSpec, run_ids: np.ndarray, signals: dict, derived: dict) -> pd.DataFrame:
+    columns = {"run_id": run_ids.astype(np.int64), **signals, **derived}
+    return pd.DataFrame({c: columns[c] for c in spec.columns}, columns=list(spec.columns))
 
 
 # ------------------------------------------------------------------------------- building
 
 
-def import_described(raw: RawLog, description: PlantDescription) -> ImportedLog:
+def import_described(
+    raw: RawLog, description: PlantDescription, *, recompute: Sequence[str] = ()
+) -> ImportedLog:
     """Validate ``raw`` against a plant description and build the dataset.
+
+    The derived columns (errors, integrators, the reward unless the log holds it) are computed;
+    a log that also carries one of them under its dataset name is checked against it.
 
     Raises:
         DatasetError: The first contradiction found (module docstring), in one line.
     """
-    from hoflon_cli import __version__
-    from hoflon_cli.data.io import DATASET_SCHEMA_VERSION, validate_dataset
+    from hoflon_cli.data.io import validate_dataset
 
     definition = description.definition()
     spec = definition.spec
+    _check_recompute(spec, recompute)
     log, reward_rule = description.log, description.reward
     needed = [(s.tag, f"signal {s.name}") for s in description.signals]
     if log.episode:
@@ -366,21 +277,21 @@ def import_described(raw: RawLog, description: PlantDescription) -> ImportedLog:
         needed.append((log.time, "time"))
     if reward_rule.form == "column":
         needed.append((reward_rule.column, "reward"))
-    _check_columns(raw, needed)
+    check_columns(raw, needed)
     units: dict[str, str] = {}
     for s in description.signals:
-        _check_unit(raw, s.tag, s.unit, f"signal {s.name}")
+        check_unit(raw, s.tag, s.unit, f"signal {s.name}")
         if s.tag in raw.units:
             units[s.tag] = raw.units[s.tag]
     physical: dict[str, np.ndarray] = {}
     for s in description.signals:
-        values = _numbers(raw, s.tag, f"signal {s.name}")
-        _check_bounds(raw, s.tag, values, s)
+        values = numbers(raw, s.tag, f"signal {s.name}")
+        check_bounds(raw, s.tag, values, s)
         physical[s.name] = values
     logged_reward = (
-        _numbers(raw, reward_rule.column, "reward") if reward_rule.form == "column" else None
+        numbers(raw, reward_rule.column, "reward") if reward_rule.form == "column" else None
     )
-    episodes = _episodes(raw, description)
+    episodes = episodes_of(raw, description)
     for name, start, end in episodes:
         if end - start < log.min_steps:
             raise DatasetError(
@@ -391,126 +302,152 @@ def import_described(raw: RawLog, description: PlantDescription) -> ImportedLog:
     scaled = {s.name: s.signal().to_scaled(physical[s.name]) for s in description.signals}
     obs = np.column_stack([scaled[n] for n in spec.observation_names])
     actions = np.column_stack([scaled[n] for n in spec.action_names])
-    features = definition.loop_features(1)
-    pieces = []
-    meta_episodes = []
-    for run, (name, start, end) in enumerate(episodes):
-        n_steps = end - start
-        errors = np.empty((n_steps, len(spec.errors)))
-        integrators = np.empty((n_steps, len(spec.integrators)))
-        features.reset(1)
-        for k in range(n_steps):
-            row = start + k
-            e = features.errors(obs[row : row + 1])
-            features.advance(e, features.hold_mask(actions[row : row + 1]))
-            errors[k], integrators[k] = e[0], features.integrators[0]
-        if logged_reward is None:
-            assert definition.reward is not None  # a computed reward unless the log carries one
-            reward = definition.reward.episode(errors, actions[start:end])
-        else:
-            reward = logged_reward[start:end]
-        steps = np.arange(n_steps)
-        block: dict[str, np.ndarray] = {
-            "run_id": np.full(n_steps, run, dtype=np.int64),
-            "step": steps.astype(np.int64),
-        }
-        block["time_min"] = np.asarray(spec.time_min(steps), dtype=np.float64)
-        for j, n in enumerate(spec.observation_names):
-            block[n] = obs[start:end, j]
-        for j, n in enumerate(spec.errors):
-            block[n] = errors[:, j]
-        for j, n in enumerate(spec.integrators):
-            block[n] = integrators[:, j]
-        for j, n in enumerate(spec.action_names):
-            block[n] = actions[start:end, j]
-        block["reward"] = np.asarray(reward, dtype=np.float64)
-        pieces.append(pd.DataFrame(block, columns=list(spec.columns)))
-        meta_episodes.append(
-            {"run_id": run, "episode": name, "first_row": start + 1, "n_steps": n_steps}
-        )
-    frame = validate_dataset(pd.concat(pieces, ignore_index=True), spec, source=raw.source)
-    metadata = {
-        "schema_version": DATASET_SCHEMA_VERSION,
-        "hoflon_version": __version__,
-        "plant_id": spec.id,
-        "plant_version": spec.version,
-        "plant": spec.to_dict(),
-        "plant_description": description.to_dict(),
-        "n_runs": len(episodes),
-        "policy": "historian",
-        "source": {"file": raw.source, "sha256": raw.sha256, "layout": "description"},
-        "episodes": meta_episodes,
-        "units": units,
-    }
+    blocks = [(start, end) for _, start, end in episodes]
+    derived = derive(definition, obs, actions, blocks, logged_reward)
+    run_of_row = np.empty(len(obs), dtype=np.int64)
+    for run, (start, end) in enumerate(blocks):
+        run_of_row[start:end] = run
+    own = {c for c, _ in needed}
+    carried = {c: c for c in derived_columns(spec) if c in raw.frame.columns and c not in own}
+    if logged_reward is not None:
+        carried.pop("reward", None)
+    reconciled = reconcile(
+        raw, derived, carried, run_of_row, recompute=recompute, integrators=spec.integrators
+    )
+    signals = {n: scaled[n] for n in (*spec.observation_names, *spec.action_names)}
+    frame = validate_dataset(_frame(spec, run_of_row, signals, derived), spec, source=raw.source)
+    meta_episodes = [
+        {"run_id": run, "episode": name, "first_row": start + 1, "n_steps": end - start}
+        for run, (name, start, end) in enumerate(episodes)
+    ]
+    metadata = _metadata(
+        spec, raw, "description", meta_episodes,
+        plant_description=description.to_dict(), policy="historian", units=units,
+        checked=list(reconciled.checked), recomputed=reconciled.recomputed,
+    )  # fmt: skip
     return ImportedLog(frame, spec, metadata, description, meta_episodes, units)
 
 
-def import_authors(raw: RawLog, plant: PlantDefinition) -> ImportedLog:
-    """Read the authors' CSV layout of a built-in plant (its ``authors_layout``).
+def layouts(plant: PlantDefinition) -> tuple[str, ...]:
+    """The log layouts ``import-data`` reads for a built-in plant."""
+    own = (plant.authors_layout.name,) if plant.authors_layout is not None else ()
+    return (*own, "hoflon")
 
-    The layout's renames apply (the poly file's monomer column ``A`` becomes ``M``); an unnamed
-    leading index column is dropped; integral-valued float ``run_id``/``step`` become integers.
-    Then the frame is checked like any dataset file.
+
+def detect_layout(raw: RawLog, plant: PlantDefinition, layout: str | None = None) -> str:
+    """The layout of a built-in plant's log: ``layout`` if given (checked), else recognised.
+
+    The authors' layout is recognised by its exact header; ``hoflon`` is the plant's own dataset
+    columns (at least the run id, the measurements and the actions).
 
     Raises:
-        DatasetError: Missing/unexpected columns, non-numbers, NaN, non-contiguous runs.
+        DatasetError: An unknown layout, or a header that fits none.
     """
-    from hoflon_cli import __version__
-    from hoflon_cli.data.io import DATASET_SCHEMA_VERSION, validate_dataset
+    names = [c for c in raw.frame.columns if not unnamed(c)]
+    authors = plant.authors_layout
+    if layout is not None:
+        if layout not in layouts(plant):
+            raise DatasetError(
+                f"--layout {layout}: not a log layout of {plant.id} (its layouts: "
+                f"{', '.join(layouts(plant))})"
+            )
+        if authors is not None and layout == authors.name and names != list(authors.columns):
+            extra = [c for c in names if c not in authors.columns]
+            missing = [c for c in authors.columns if c not in names]
+            what = f"no column '{missing[0]}'" if missing else f"an unexpected column '{extra[0]}'"
+            if not missing and not extra:
+                what = "the right columns in another order"
+            raise DatasetError(
+                f"{raw.source} has {what} (the authors' {plant.short} layout: "
+                f"{', '.join(authors.columns)})"
+            )
+        return layout
+    if authors is not None and names == list(authors.columns):
+        return authors.name
+    spec = plant.spec
+    needed = ["run_id", *spec.observation_names, *spec.action_names]
+    missing = [c for c in needed if c not in names]
+    if not missing:
+        return "hoflon"
+    own = f"; the authors' layout: {', '.join(authors.columns)}" if authors is not None else ""
+    raise DatasetError(
+        f"{raw.source} has no column '{missing[0]}': it is neither in hoflon's {plant.short} "
+        f"layout (at least {', '.join(needed)}; optional {', '.join(derived_columns(spec))})"
+        f"{own}"
+    )
 
-    spec, layout = plant.spec, plant.authors_layout
-    if layout is None:
-        raise DatasetError(f"plant {plant.id} has no authors' log layout")
-    frame = raw.frame.rename(columns=dict(layout.renames))
-    unnamed = [c for c in frame.columns if str(c) == "" or str(c).startswith("Unnamed")]
-    frame = frame.drop(columns=unnamed)
-    raw = dataclasses.replace(raw, frame=frame)
-    missing = [c for c in spec.columns if c not in frame.columns]
-    if missing:
+
+def import_builtin(
+    raw: RawLog,
+    plant: PlantDefinition,
+    *,
+    layout: str | None = None,
+    recompute: Sequence[str] = (),
+) -> ImportedLog:
+    """Read a built-in plant's log (scaled units): the authors' layout or hoflon's own columns.
+
+    The measurements, the actions and the run id are read; every derived column is recomputed
+    (:func:`derive`) and a derived column the log carries is checked against it (or replaced:
+    ``recompute``, and the columns the authors' layout always replaces). Runs are contiguous
+    blocks of rows; a logged step must count 0, 1, 2 … within its run.
+
+    Raises:
+        DatasetError: The first problem, in one line naming the column, the run and the row.
+    """
+    from hoflon_cli.data.io import validate_dataset
+
+    spec = plant.spec
+    _check_recompute(spec, recompute)
+    name = detect_layout(raw, plant, layout)
+    authors = plant.authors_layout if name != "hoflon" else None
+    frame = raw.frame[[c for c in raw.frame.columns if not unnamed(c)]]
+    if authors is not None:
+        frame = frame.rename(columns=dict(authors.renames))
+    known = {"run_id", *spec.observation_names, *spec.action_names, *derived_columns(spec)}
+    unexpected = [c for c in frame.columns if c not in known]
+    if unexpected:
         raise DatasetError(
-            f"{raw.source} has no column '{missing[0]}' (the authors' {plant.short} layout: "
-            f"{', '.join(spec.columns)})"
+            f"{raw.source} has an unexpected column '{unexpected[0]}' for {spec.id} "
+            f"(known: {', '.join(sorted(known))})"
         )
-    out = {}
-    for name in frame.columns:
-        if name not in spec.columns:
-            out[name] = frame[name]
-            continue
-        values = _numbers(raw, name, "column of the authors' layout")
-        if name in ("run_id", "step"):
-            if not np.array_equal(values, np.round(values)):
-                i = int(np.flatnonzero(values != np.round(values))[0])
-                raise DatasetError(
-                    f"{raw.source}: column '{name}', {raw.where(i)}: {values[i]:g} is not an integer"
-                )
-            out[name] = values.astype(np.int64)
-        else:
-            out[name] = values
-    checked = validate_dataset(pd.DataFrame(out), spec, source=raw.source)
-    runs = checked["run_id"].to_numpy()
+    raw = dataclasses.replace(raw, frame=frame)
+    run_ids = integers(raw, "run_id")
+    blocks = run_blocks(raw, run_ids)
+    if "step" in frame.columns:
+        check_steps(raw, integers(raw, "step"), run_ids, blocks)
+    obs = np.column_stack([numbers(raw, c, "measurement") for c in spec.observation_names])
+    actions = np.column_stack([numbers(raw, c, "action") for c in spec.action_names])
+    derived = derive(plant, obs, actions, blocks)
+    carried = {c: c for c in derived_columns(spec) if c in frame.columns and c != "step"}
+    replaced = dict(authors.replaced) if authors is not None else {}
+    reconciled = reconcile(raw, derived, carried, run_ids, recompute=recompute, replaced=replaced)
+    signals = {c: obs[:, j] for j, c in enumerate(spec.observation_names)}
+    signals.update({c: actions[:, j] for j, c in enumerate(spec.action_names)})
+    dataset = validate_dataset(_frame(spec, run_ids, signals, derived), spec, source=raw.source)
     episodes = [
-        {"run_id": int(r), "episode": str(int(r)), "n_steps": int((runs == r).sum())}
-        for r in np.unique(runs)
+        {"run_id": int(run_ids[s]), "episode": str(int(run_ids[s])), "n_steps": e - s}
+        for s, e in blocks
     ]
-    metadata = {
-        "schema_version": DATASET_SCHEMA_VERSION,
-        "hoflon_version": __version__,
-        "plant_id": spec.id,
-        "plant_version": spec.version,
-        "plant": spec.to_dict(),
-        "n_runs": len(episodes),
-        "policy": "imported",
-        "source": {"file": raw.source, "sha256": raw.sha256, "layout": layout.name},
-        "episodes": episodes,
-    }
-    return ImportedLog(checked, spec, metadata, None, episodes, {})
+    metadata = _metadata(
+        spec, raw, name, episodes, policy="imported", checked=list(reconciled.checked),
+        recomputed=reconciled.recomputed,
+    )  # fmt: skip
+    return ImportedLog(dataset, spec, metadata, None, episodes, {})
 
 
-def import_log(plant: PlantDescription | PlantDefinition, path: str | Path) -> ImportedLog:
-    """Read and validate a log: against a description, or in a built-in plant's authors' layout."""
+def import_log(
+    plant: PlantDescription | PlantDefinition,
+    path: str | Path,
+    *,
+    layout: str | None = None,
+    recompute: Sequence[str] = (),
+) -> ImportedLog:
+    """Read and validate a log: against a description, or in a built-in plant's layouts."""
     from hoflon_cli.plants.definition import PlantDefinition
 
     raw = read_log(path)
     if isinstance(plant, PlantDefinition):
-        return import_authors(raw, plant)
-    return import_described(raw, plant)
+        return import_builtin(raw, plant, layout=layout, recompute=recompute)
+    if layout not in (None, "description"):
+        raise DatasetError(f"--layout {layout}: a described plant's log follows its description")
+    return import_described(raw, plant, recompute=recompute)

@@ -7,6 +7,7 @@ imported plant's name works as ``--plant`` for every offline command afterwards.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,16 +33,24 @@ class ImportResult:
 
 
 def import_data(
-    store: ArtifactStore, plant: str, input_path: Path, *, tag: str | None = None
+    store: ArtifactStore,
+    plant: str,
+    input_path: Path,
+    *,
+    tag: str | None = None,
+    layout: str | None = None,
+    recompute: Sequence[str] = (),
 ) -> ImportResult:
     """Validate the log at ``input_path`` and commit it as a dataset of ``plant``.
 
     Args:
         store: The artifact store.
         plant: A plant description ``.toml``, an imported plant's name, or a built-in plant
-            (its authors' CSV layout).
+            (the authors' layout or hoflon's own columns).
         input_path: The log (CSV or Parquet).
         tag: Also tag the new dataset.
+        layout: Force a built-in plant's layout (default: recognised from the header).
+        recompute: Derived columns to replace by their recomputation instead of checking.
 
     Raises:
         HoflonError: An unknown plant, a log that contradicts its description (one line naming
@@ -53,19 +62,27 @@ def import_data(
     if tag is not None:
         check_tag_name(tag)
     description = resolve_description(plant, store.root)
-    imported = import_log(get_plant(plant) if description is None else description, input_path)
+    source = get_plant(plant) if description is None else description
+    imported = import_log(source, input_path, layout=layout, recompute=recompute)
     spec = imported.spec
     commit = Commit(store, "dataset", spec.id, tag)
     metrics, _ = dataset_metrics(imported.frame, spec)
-    source = imported.metadata["source"]
-    config = {"plant": spec.id, "source": source["file"], "layout": source["layout"]}
+    origin = imported.metadata["source"]
+    config = {
+        "plant": spec.id,
+        "source": origin["file"],
+        "layout": origin["layout"],
+        "recompute": list(recompute),
+    }
 
     def fill(writer: Any) -> None:
         write_dataset(imported.frame, imported.metadata, writer.path / DATASET_FILE)
         writer.metrics.update(metrics)
         writer.extra["plant_spec"] = spec.to_dict()
-        writer.extra["source"] = source
+        writer.extra["source"] = origin
         writer.extra["episodes"] = imported.episodes
+        writer.extra["recomputed"] = imported.metadata.get("recomputed", {})
+        writer.extra["checked"] = imported.metadata.get("checked", [])
         if imported.description is not None:
             writer.extra[DESCRIPTION_KEY] = imported.description.to_dict()
 

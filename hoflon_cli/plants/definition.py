@@ -75,12 +75,22 @@ class ReferenceTable:
 
 @dataclass(frozen=True)
 class AuthorsLayout:
-    """The CSV layout the authors' public scripts write for a built-in plant."""
+    """The CSV layout the authors' public scripts write for a built-in plant.
+
+    ``import-data`` recognises a log in this layout by its exact header (``columns``, in order;
+    a leading unnamed index column is allowed), renames the columns that differ from ours, and
+    recomputes the ``replaced`` columns instead of checking them: their meaning differs from
+    hoflon's (docs/method.md §8).
+    """
 
     name: str = ""
     """Layout name, e.g. ``"authors-poly"``."""
+    columns: tuple[str, ...] = ()
+    """The header of the authors' files, in order."""
     renames: Mapping[str, str] = field(default_factory=dict)
     """The authors' column names that differ from ours (theirs -> ours)."""
+    replaced: Mapping[str, str] = field(default_factory=dict)
+    """Our columns the import recomputes instead of checking, with the reason."""
     reference: str = ""
     """Where the layout is described (docs/method.md)."""
 

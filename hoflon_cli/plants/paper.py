@@ -356,7 +356,18 @@ PAPER = PlantDefinition(
         },
         note=PAPER_REWARD_NOTE,
     ),
-    authors_layout=AuthorsLayout(name="authors-paper", renames={}, reference="docs/method.md §3.5"),
+    authors_layout=AuthorsLayout(
+        name="authors-paper",
+        columns=("run", "step", "Y1", "Y2", "Y3", "U1", "U2", "U3", "U4", "e1", "e2", "e3",
+                 "err_metric", "int1", "int2", "int3", "int4", "reward"),
+        renames={"run": "run_id"},
+        replaced={
+            f"int{i}": "the authors' int columns hold each loop's integral term Ki·Σe with the "
+            "run's own Ki, which the log does not record; hoflon's are the plain loop sums"
+            for i in range(1, 5)
+        },
+        reference="docs/method.md §3.5",
+    ),
     aliases=("paper",),
 )  # fmt: skip
 """The paper-machine grade change A -> D."""

@@ -688,7 +688,11 @@ POLY = PlantDefinition(
         },
     ),
     authors_layout=AuthorsLayout(
-        name="authors-poly", renames={"A": "M"}, reference="docs/method.md §2.5"
+        name="authors-poly",
+        columns=("run_id", "time_min", "A", "I", "R", "P", "T", "err_P", "err_T",
+                 "int_err_P", "int_err_T", "u_I", "u_Tc", "reward"),
+        renames={"A": "M"},
+        reference="docs/method.md §2.5",
     ),
     aliases=("poly",),
 )  # fmt: skip

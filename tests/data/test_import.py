@@ -197,19 +197,19 @@ def test_a_gap_can_split_an_episode_instead(tmp_path, description, simulated):
     assert imported.frame["run_id"].nunique() == 4
 
 
-def test_authors_csv_layouts(tmp_path, simulated, toy):
-    assert dict(POLY.authors_layout.renames) == {"A": "M"}
-    authors = simulated.rename(columns={v: k for k, v in POLY.authors_layout.renames.items()})
-    authors.to_csv(tmp_path / "poly.csv")  # with the pandas index column, as the authors did
+def test_a_built_in_plants_own_columns_import_as_the_hoflon_layout(tmp_path, simulated, toy):
+    simulated.to_csv(tmp_path / "poly.csv")  # with the pandas index column
     imported = import_log(POLY, tmp_path / "poly.csv")
     pd.testing.assert_frame_equal(imported.frame, simulated, check_exact=False, rtol=1e-15)
-    assert imported.metadata["source"]["layout"] == "authors-poly"
+    assert imported.metadata["source"]["layout"] == "hoflon"
     paper = toy["paper"].frame
     paper.to_csv(tmp_path / "paper.csv", index=False)
-    assert import_log(PAPER, tmp_path / "paper.csv").frame.shape == paper.shape
-    simulated.drop(columns="M").to_csv(tmp_path / "no_a.csv", index=False)
-    with pytest.raises(DatasetError, match="no column 'M' \\(the authors' poly layout"):
-        import_log(POLY, tmp_path / "no_a.csv")
+    # the paper machine's logged int3 follows the PI's own anti-windup, not the controller's
+    imported = import_log(PAPER, tmp_path / "paper.csv", recompute=["int3"])
+    assert imported.frame.shape == paper.shape
+    simulated.drop(columns="M").to_csv(tmp_path / "no_m.csv", index=False)
+    with pytest.raises(DatasetError, match="no column 'M': it is neither in hoflon's poly layout"):
+        import_log(POLY, tmp_path / "no_m.csv")
 
 
 def test_import_data_command_stores_the_plant_for_training(tmp_path, description, simulated, cli):
@@ -243,11 +243,11 @@ def test_import_data_command_stores_the_plant_for_training(tmp_path, description
     assert "r101-reactor" not in REGISTRY
     args = ("train-critic", "--plant", "r101-reactor", "--profile", "small", "--dataset", "first")
     assert cli.json_out(cli(store, *args, json=True))["artifact"] == "r101-reactor/critic/v1"
-    # and the authors' layout through the same command
-    simulated.rename(columns={"M": "A"}).to_csv(tmp_path / "authors.csv", index=False)
-    args = ("import-data", "--plant-spec", "poly", "--input", str(tmp_path / "authors.csv"))
+    # and a built-in plant's own columns through the same command
+    simulated.to_csv(tmp_path / "own.csv", index=False)
+    args = ("import-data", "--plant-spec", "poly", "--input", str(tmp_path / "own.csv"))
     data = cli.json_out(cli(store, *args, json=True))
-    assert data["artifact"] == "polymerization-cstr/dataset/v1"
+    assert data["artifact"] == "polymerization-cstr/dataset/v1" and data["layout"] == "hoflon"
 
 
 def test_the_import_job(tmp_path, description, simulated):
