@@ -144,6 +144,7 @@ class HoflonController:
         self.schedule = WeightSchedule(self.config, len(spec.errors))
         self.initial = self.decision.initial
         self._previous: np.ndarray | None = None
+        self._pending: tuple[np.ndarray, Decision] | None = None
         self.step = 0
         self.step_log: list[dict[str, np.ndarray]] = []
 
@@ -155,6 +156,7 @@ class HoflonController:
         self.features.reset(n)
         self.schedule.reset(n)
         self._previous = np.tile(self.initial, (n, 1))
+        self._pending = None
         self.step = 0
         self.step_log = []
 
@@ -165,6 +167,17 @@ class HoflonController:
 
     def act(self, observations: np.ndarray) -> np.ndarray:
         """Choose a_k for every episode from y_k; advances the integrators and the schedule."""
+        decision = self.propose(observations)
+        self.commit(decision.actions)
+        return decision.actions.copy()
+
+    def propose(self, observations: np.ndarray) -> Decision:
+        """The decision for y_k, without advancing anything (:meth:`commit` does).
+
+        A supervisor (``hoflon_cli.control.supervisor``) or a live service may apply something
+        else than the proposal (a clamped move, the fallback PI's action): it commits what was
+        applied, so the integrators and a_{k−1} follow the plant.
+        """
         if self._previous is None:
             raise PlantError("HoflonController.act() called before reset()")
         observations = np.asarray(observations, dtype=np.float64)
@@ -180,13 +193,38 @@ class HoflonController:
             observations, errors, self.features.preview(errors), held, self._previous, weights
         )
         decision = self.decision.decide(state)
-        self.features.advance(errors, self.features.hold_mask(decision.actions))
-        self._log(decision, self.schedule.settled)
-        self._previous = decision.actions
+        self._pending = (errors, decision)
+        return decision
+
+    def commit(self, actions: np.ndarray, *, observations: np.ndarray | None = None) -> None:
+        """Record the actions applied at step k: integrators, a_{k−1}, the step log.
+
+        After :meth:`propose`; when the proposal failed (a supervisor handed the loop to its
+        fallback), pass the step's ``observations`` instead and the log records no terms.
+        """
+        actions = np.asarray(actions, dtype=np.float64)
+        if self._pending is not None:
+            errors, decision = self._pending
+            self.features.advance(errors, self.features.hold_mask(actions))
+            self._log(decision, self.schedule.settled)
+        elif observations is not None:
+            errors = np.asarray(self.features.errors(observations), dtype=np.float64)
+            self.features.advance(errors, self.features.hold_mask(actions))
+            self._log_missing(len(actions))
+        else:
+            raise PlantError("HoflonController.commit() called without a proposal")
+        self._previous = actions.copy()
+        self._pending = None
         self.step += 1
-        return decision.actions.copy()
 
     # --------------------------------------------------------------------------- internals
+
+    def _log_missing(self, n: int) -> None:
+        """A step without a decision: every term NaN, nothing evaluated."""
+        entry = {name: np.full(n, np.nan) for name in STEP_LOG_COLUMNS}
+        entry["settled"] = self.schedule.settled.copy()
+        entry["n_evaluations"] = np.zeros(n, dtype=np.int64)
+        self.step_log.append(entry)
 
     def _log(self, decision: Decision, settled: np.ndarray) -> None:
         terms, n = decision.terms, len(settled)
