@@ -20,10 +20,10 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	# torch first, as the CPU wheel on this disk; a bare `torch` would pull a multi-GB CUDA build.
 	$(PY) -m pip install --quiet torch==2.13.0
-	$(PY) -m pip install --quiet -e '.[dev,distributed]'
+	$(PY) -m pip install --quiet -e '.[dev,distributed,live]'
 	@touch $(STAMP)
 
-setup: $(STAMP)  ## create .venv: torch==2.13.0 (CPU), then hoflon with its dev and distributed extras
+setup: $(STAMP)  ## create .venv: torch==2.13.0 (CPU), then hoflon with its dev, distributed and live extras
 
 lint: setup  ## ruff lint + format check + the architecture's import contracts (pyproject.toml)
 	$(VENV)/bin/ruff check $(LINT_PATHS)

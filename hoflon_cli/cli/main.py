@@ -82,6 +82,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "report": ("report_cmd", "report"),
     "import-data": ("realplant_cmd", "import_data"),
     "shadow": ("realplant_cmd", "shadow"),
+    "serve": ("live_cmd", "serve"),
+    "plant-server": ("live_cmd", "plant_server"),
 }
 """Command name -> (module of ``hoflon_cli.cli``, function). The names never change."""
 

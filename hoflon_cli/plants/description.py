@@ -56,6 +56,8 @@ Layout (every key but the ``[plant]`` name, ``dt_seconds`` and the signals has a
 
     [critic] / [aae] / [iql] / [control] / [profiles.<name>.<section>]
                                  # optional overrides of the defaults, as in configs/*.toml
+    [opcua]                      # optional: the plant's OPC UA tag map for ``hoflon serve``
+                                 # (the tables of hoflon_cli/live/tagmap.py, nested here)
 
 Default scaling: a manipulated signal maps [low, high] to [0, 1]; a controlled one is scaled
 by its set-point (scaled set-point 1) unless the set-point is 0; others are left as logged.
@@ -104,7 +106,7 @@ PLANT_CONTROL_KEYS = ("corridor", "initial_action", "settle_after_step")
 _NAME = re.compile(r"^[a-z0-9][a-z0-9-]{0,63}$")
 _COLUMN = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _RESERVED = ("run_id", "step", "time_min", "reward")
-_CONFIG_SECTIONS = ("critic", "aae", "iql", "control", "profiles")
+_CONFIG_SECTIONS = ("critic", "aae", "iql", "control", "opcua", "profiles")  # profiles last
 _TOP_KEYS = ("plant", "log", "signal", "reward", "integrators", "features", *_CONFIG_SECTIONS)
 
 

@@ -19,7 +19,9 @@ Modules: :mod:`~hoflon_cli.store.store` (the store: committing, reading, tags),
 :mod:`~hoflon_cli.store.maintenance` (rm, gc, verify), :mod:`~hoflon_cli.store.artifact` (the
 Artifact and result dataclasses), :mod:`~hoflon_cli.store.manifest` (manifest and hashes),
 :mod:`~hoflon_cli.store.refs` (name checks), :mod:`~hoflon_cli.store.layout` (names on disk),
-:mod:`~hoflon_cli.store.files` (atomic writes and other filesystem helpers).
+:mod:`~hoflon_cli.store.files` (atomic writes and other filesystem helpers),
+:mod:`~hoflon_cli.store.sessions` (artifacts written over time: staged chunk by chunk, then
+committed; what a killed writer left is finalised by the next run).
 """
 
 from hoflon_cli.store.artifact import Artifact, GcResult, RemoveResult, VerifyResult
@@ -32,6 +34,7 @@ from hoflon_cli.store.manifest import (
     parse_artifact_id,
 )
 from hoflon_cli.store.refs import check_kind, check_plant_id, check_tag_name
+from hoflon_cli.store.sessions import StagedArtifact, abandoned, stage
 from hoflon_cli.store.store import ArtifactStore
 from hoflon_cli.store.writer import ArtifactWriter
 
@@ -51,4 +54,7 @@ __all__ = [
     "check_plant_id",
     "check_kind",
     "check_tag_name",
+    "StagedArtifact",
+    "stage",
+    "abandoned",
 ]
