@@ -146,6 +146,11 @@ class ControlConfig:
     """Search around a_{k−1} (True) or always around ``initial_action`` (False)."""
     solver: Literal["batched", "portfolio"] = "batched"
     """Decision-time optimiser: the fast batched search or the authors' portfolio."""
+    critic_backend: Literal["compiled", "xgboost"] = "compiled"
+    """How an XGBoost critic is evaluated: "compiled" (its trees reduced once per step to their
+    action splits and walked in numba, ``hoflon_cli.control.trees``) or "xgboost"
+    (``inplace_predict`` on full rows). Both give bit-identical values, hence the same actions;
+    "compiled" is several times faster."""
     batched: BatchedSolverConfig = field(default_factory=BatchedSolverConfig)
     """Settings of the batched solver."""
     portfolio: PortfolioConfig = field(default_factory=PortfolioConfig)
@@ -154,6 +159,10 @@ class ControlConfig:
     def __post_init__(self) -> None:
         if self.solver not in _SOLVERS:
             raise ConfigError(f"unknown solver '{self.solver}' (known: {', '.join(_SOLVERS)})")
+        if self.critic_backend not in ("compiled", "xgboost"):
+            raise ConfigError(
+                f"critic_backend must be 'compiled' or 'xgboost', got {self.critic_backend!r}"
+            )
         if self.phi_space not in ("raw", "scaled"):
             raise ConfigError(f"phi_space must be 'raw' or 'scaled', got {self.phi_space!r}")
         for name in ("w_q", "w_ae", "w_du", "settled_w_q", "settled_w_ae", "settled_w_du"):

@@ -178,6 +178,7 @@ class DecisionMaker:
             scales=self.scales,
             knots=knots,
             exact_lines=config.exact_lines,
+            critic_backend=config.critic_backend,
         )
         warp = knots if config.batched.warp == "critic" else None
         self.solver = make_solver(config, spec.action_low, spec.action_high, warp)

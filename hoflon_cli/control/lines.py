@@ -17,15 +17,17 @@ re-score their choice with the critic itself.
 
 from __future__ import annotations
 
-import json
-import weakref
 from collections.abc import Sequence
-from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-__all__ = ["ActionLattice", "CriticLines", "Forest", "read_forest", "float32_cell_range"]
+from hoflon_cli.control.tree_kernels import full_line_kernel
+
+if TYPE_CHECKING:
+    from hoflon_cli.control.trees import CriticTrees
+
+__all__ = ["ActionLattice", "CriticLines", "float32_cell_range"]
 
 
 def float32_cell_range(edges: np.ndarray, cell: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -142,121 +144,22 @@ class ActionLattice:
         return points, lower <= upper
 
 
-@dataclass(frozen=True)
-class Forest:
-    """A tree ensemble's nodes in global numbering (tree t's nodes follow tree t − 1's)."""
-
-    roots: np.ndarray
-    """(n_trees,) the root of each tree."""
-    left: np.ndarray
-    """(n_nodes,) left child, −1 at a leaf."""
-    right: np.ndarray
-    """(n_nodes,) right child, −1 at a leaf."""
-    feature: np.ndarray
-    """(n_nodes,) split feature (0 at a leaf)."""
-    threshold: np.ndarray
-    """(n_nodes,) float32 split threshold: x < threshold goes left; a leaf's value at a leaf."""
-
-
-_FORESTS: weakref.WeakKeyDictionary[Any, Forest] = weakref.WeakKeyDictionary()
-
-
-def read_forest(booster: Any) -> Forest:
-    """The trees of a fitted ``xgboost.Booster`` (read from its JSON model once per booster).
-
-    Raises:
-        ValueError: Not a plain tree ensemble (no trees, or categorical splits).
-    """
-    cached = _FORESTS.get(booster)
-    if cached is not None:
-        return cached
-    try:
-        model = json.loads(booster.save_raw("json"))
-        trees = model["learner"]["gradient_booster"]["model"]["trees"]
-        left = [np.asarray(t["left_children"], dtype=np.int64) for t in trees]
-        right = [np.asarray(t["right_children"], dtype=np.int64) for t in trees]
-        feature = [np.asarray(t["split_indices"], dtype=np.int64) for t in trees]
-        condition = [np.asarray(t["split_conditions"], dtype=np.float32) for t in trees]
-    except (KeyError, TypeError, ValueError) as error:
-        raise ValueError(f"not a tree ensemble: {error}") from error
-    if not trees or any(t.get("categories_nodes") for t in trees):
-        raise ValueError("not a tree ensemble of numeric splits")
-    offsets = np.cumsum([0] + [len(x) for x in left])
-    left_all = np.concatenate(
-        [np.where(c >= 0, c + o, -1) for c, o in zip(left, offsets[:-1], strict=True)]
-    )
-    right_all = np.concatenate(
-        [np.where(c >= 0, c + o, -1) for c, o in zip(right, offsets[:-1], strict=True)]
-    )
-    forest = Forest(
-        roots=offsets[:-1].astype(np.int64),
-        left=left_all,
-        right=right_all,
-        feature=np.where(left_all >= 0, np.concatenate(feature), 0),
-        threshold=np.concatenate(condition),
-    )
-    try:
-        _FORESTS[booster] = forest
-    except TypeError:  # not weak-referenceable: read again next time
-        pass
-    return forest
-
-
 class CriticLines:
-    """Q̂ at every lattice cell along one action, for N episodes at once (see module doc).
+    """Q̂ at every lattice cell along one action over the full trees (the ``xgboost`` backend).
+
+    The ``compiled`` backend walks the same way over trees reduced once per decision
+    (:meth:`hoflon_cli.control.trees.ReducedTrees.line`), with bit-identical sums.
 
     Args:
-        forest: The critic's trees (:func:`read_forest`).
-        n_features: The critic's number of feature columns.
-        action_columns, integrator_columns: For each action (spec order), its feature column
-            and the column of the integrator it owns (−1 where the critic has none).
-        lattice: The cells along each action.
-
-    Raises:
-        ValueError: The trees split on a column the critic does not have, or the node table
-            cannot pack the features.
+        trees: The critic's tagged trees, with the lattice's split positions.
     """
 
-    def __init__(
-        self,
-        forest: Forest,
-        n_features: int,
-        action_columns: Sequence[int],
-        integrator_columns: Sequence[int],
-        lattice: ActionLattice,
-    ) -> None:
-        inner = forest.left >= 0
-        if forest.feature.max(initial=0) >= n_features:
-            raise ValueError("the trees use more features than the critic has")
-        if n_features >= 256 or len(lattice.sizes) >= 255:
-            raise ValueError("too many features or actions for the packed node table")
-        self.roots = forest.roots
-        self.lattice = lattice
-        self.depth = _max_depth(forest.left, forest.right, forest.roots)
-        self.integrator_columns = np.asarray(integrator_columns, dtype=np.int64)
-        if np.any(forest.right[inner] != forest.left[inner] + 1):
-            raise ValueError("a tree's right children do not follow its left children")
-        # one 16-byte record per node, so that a visit touches one cache line: the left child
-        # (−1 at a leaf; the right child follows it), feature | (action axis + 1) << 8 |
-        # (integrator axis + 1) << 16, the lattice split position of an action split, and the
-        # float32 threshold (a leaf's value at a leaf)
-        tag = forest.feature.astype(np.int64)
-        position = np.zeros(len(tag), dtype=np.int64)
-        for axis, column in enumerate(action_columns):
-            if column >= 0:
-                at = inner & (forest.feature == column)
-                tag[at] |= (axis + 1) << 8
-                position[at] = lattice.split_position(axis, forest.threshold[at])
-        for axis, column in enumerate(self.integrator_columns):
-            if column >= 0:
-                tag[inner & (forest.feature == column)] |= (axis + 1) << 16
-        nodes = np.empty((len(tag), 4), dtype=np.int32)
-        nodes[:, 0] = forest.left
-        nodes[:, 1] = tag
-        nodes[:, 2] = position
-        nodes[:, 3] = forest.threshold.astype(np.float32).view(np.int32)
-        self.nodes = nodes
-        self._values = nodes.view(np.float32)  # the same memory: column 3 as float32
+    def __init__(self, trees: CriticTrees) -> None:
+        if trees.lattice is None:
+            raise ValueError("CriticLines needs trees tagged with a lattice")
+        self.trees = trees
+        self.lattice: ActionLattice = trees.lattice
+        self.integrator_columns = trees.integrator_columns
 
     def line(
         self, rows: np.ndarray, held: np.ndarray | None, unheld: np.ndarray, axis: int
@@ -283,97 +186,18 @@ class CriticLines:
             held_value = (
                 unheld_value if held is None else np.ascontiguousarray(held[:, axis], np.float32)
             )
-        steps = _line_kernel(
-            self.roots,
-            self.nodes,
-            self._values,
+        trees = self.trees
+        steps = full_line_kernel(
+            trees.code,
+            trees.thr,
+            trees.position,
+            trees.kind,
+            trees.roots,
             x,
             held_value,
             unheld_value,
             has_integrator,
             axis,
             size,
-            4 * (self.depth + 2),
         )
         return np.cumsum(steps, axis=1)[:, :size]
-
-
-class _kernel:  # noqa: N801 - used as a decorator
-    """``function`` compiled by numba at its first call (cached on disk when writable).
-
-    Compiling lazily keeps numba out of imports that never walk trees (the CLI, the portfolio).
-    """
-
-    def __init__(self, function: Any) -> None:
-        self.function = function
-        self.compiled: Any = None
-
-    def __call__(self, *args: Any) -> Any:
-        if self.compiled is None:
-            import numba
-
-            self.compiled = numba.njit(cache=True, nogil=True)(self.function)
-        return self.compiled(*args)
-
-
-@_kernel
-def _line_kernel(  # pragma: no cover - compiled; tested through CriticLines.line
-    roots, nodes, values, x, held_value, unheld_value, has_integrator, axis, size, stack_size
-):
-    n = x.shape[0]
-    steps = np.zeros((n, size + 1))
-    stack_node = np.empty(stack_size, dtype=np.int64)
-    stack_lo = np.empty(stack_size, dtype=np.int64)
-    stack_hi = np.empty(stack_size, dtype=np.int64)
-    action_tag = axis + 1
-    for r in range(roots.shape[0]):  # tree-major: one tree stays in cache for all episodes
-        for e in range(n):
-            stack_node[0], stack_lo[0], stack_hi[0] = roots[r], 0, size - 1
-            top = 1
-            while top > 0:
-                top -= 1
-                node, lo, hi = stack_node[top], stack_lo[top], stack_hi[top]
-                leaf = True
-                while nodes[node, 0] >= 0:
-                    left, tag = nodes[node, 0], nodes[node, 1]
-                    t = values[node, 3]
-                    if (tag >> 8) & 255 == action_tag:
-                        p = nodes[node, 2]
-                        if hi >= p:  # the right part waits on the stack
-                            stack_node[top], stack_lo[top], stack_hi[top] = left + 1, max(lo, p), hi
-                            top += 1
-                        if lo >= p:  # no left part
-                            leaf = False
-                            break
-                        node, hi = left, min(hi, p - 1)
-                    elif has_integrator and (tag >> 16) & 255 == action_tag:
-                        to_held = left if held_value[e] < t else left + 1
-                        to_unheld = left if unheld_value[e] < t else left + 1
-                        if to_held == to_unheld:
-                            node = to_held
-                            continue
-                        if hi == size - 1 and lo < size - 1:  # the upper bound: held
-                            stack_node[top], stack_lo[top], stack_hi[top] = to_held, hi, hi
-                            top += 1
-                            hi = size - 2
-                        if lo == 0 and hi > 0:  # the lower bound: held
-                            stack_node[top], stack_lo[top], stack_hi[top] = to_held, 0, 0
-                            top += 1
-                            lo = 1
-                        node = to_held if (lo == 0 or lo == size - 1) else to_unheld
-                    else:
-                        node = left if x[e, tag & 255] < t else left + 1
-                if leaf:
-                    steps[e, lo] += values[node, 3]
-                    steps[e, hi + 1] -= values[node, 3]
-    return steps
-
-
-def _max_depth(left: np.ndarray, right: np.ndarray, roots: np.ndarray) -> int:
-    """Deepest leaf's depth over all trees (a root has depth 0), in global node numbers."""
-    depth, level = 0, roots[left[roots] >= 0]
-    while len(level):
-        depth += 1
-        children = np.concatenate([left[level], right[level]])
-        level = children[left[children] >= 0]
-    return depth

@@ -21,11 +21,14 @@ from typing import TYPE_CHECKING, Any, Protocol
 import numpy as np
 
 from hoflon_cli.control.features import FeatureLayout, FeatureRows, model_features
+from hoflon_cli.control.lines import ActionLattice, CriticLines
+from hoflon_cli.control.trees import ReducedTrees, critic_action_knots, critic_trees
 
 if TYPE_CHECKING:
     from hoflon_cli.plants.base import PlantSpec
 
 __all__ = [
+    "CRITIC_BACKENDS",
     "MIN_AAE_ROWS",
     "CriticLike",
     "ManifoldLike",
@@ -43,6 +46,9 @@ __all__ = [
 
 MIN_AAE_ROWS = 8
 """Smallest batch handed to the AAE (see :meth:`Objective.phi_lat`)."""
+
+CRITIC_BACKENDS = ("compiled", "xgboost")
+"""How an XGBoost critic is evaluated (see :class:`Objective`)."""
 
 
 @contextmanager
@@ -178,6 +184,10 @@ class Objective:
             on the same bounds) share one critic row: a tree ensemble cannot tell them apart.
         exact_lines: With knots and an XGBoost critic, also read the trees for
             :meth:`StepProblem.critic_line` (Q̂ at every cell along one action at once).
+        critic_backend: How an XGBoost critic is evaluated: "compiled" (its trees reduced
+            once per step to their action splits, :mod:`hoflon_cli.control.trees`; values
+            bit-identical to XGBoost's) or "xgboost" (``critic.predict`` on full rows, the line
+            searches over the full trees). A critic without trees always uses ``predict``.
     """
 
     def __init__(
@@ -190,7 +200,10 @@ class Objective:
         scales: ObjectiveScales | None = None,
         knots: Sequence[np.ndarray] | None = None,
         exact_lines: bool = False,
+        critic_backend: str = "compiled",
     ) -> None:
+        if critic_backend not in CRITIC_BACKENDS:
+            raise ValueError(f"unknown critic backend {critic_backend!r}")
         self.spec = spec
         self.critic = critic
         self.aae = aae
@@ -206,13 +219,37 @@ class Objective:
         if knots is not None:
             # XGBoost compares float32(x) < threshold: cells are counted in float32
             self.knots = [np.unique(np.asarray(k, dtype=np.float32)) for k in knots]
-        self.lines = None
+        lattice = None
         if exact_lines and knots is not None:
-            self.lines = _critic_lines(critic, self.critic_layout, spec, knots)
+            lattice = ActionLattice(spec.action_low, spec.action_high, knots)
+        self.trees = critic_trees(critic, self.critic_layout, spec, lattice)
+        self.lines = None
+        if lattice is not None and self.trees is not None:
+            self.lines = CriticLines(self.trees)
+        # the reduced trees score candidates; None: the critic's own predict
+        self.compiled = self.trees if critic_backend == "compiled" else None
+        # which held-integrator column belongs to each action (−1: none)
+        sources = self.critic_layout.integrator_sources.tolist()
+        self._held_column = np.array(
+            [sources.index(j) if j in sources else -1 for j in range(spec.n_actions)],
+            dtype=np.int64,
+        )
 
     def q_hat(self, rows: np.ndarray) -> np.ndarray:
         """Critic predictions for critic rows, as float64."""
+        if self.compiled is not None:
+            return self.compiled.predict(rows).astype(np.float64)
         return np.asarray(self.critic.predict(rows), dtype=np.float64).reshape(len(rows))
+
+    def reduce(self, base: FeatureRows) -> ReducedTrees:
+        """The critic's trees reduced to their action splits for each episode of ``base``."""
+        if self.trees is None:
+            raise ValueError("the critic has no trees to reduce")
+        held = None
+        if base.held is not None:
+            column = self._held_column
+            held = np.where(column >= 0, base.held[:, np.maximum(column, 0)], 0.0)
+        return self.trees.reduce(base.rows, held)
 
     def cell_keys(self, candidates: np.ndarray) -> np.ndarray | None:
         """One integer per candidate (n, m, d) naming its episode, critic cell and bound flags.
@@ -319,9 +356,11 @@ class StepProblem:
         aae_base: FeatureRows,
         previous: np.ndarray,
         weights: np.ndarray,
+        reduced: ReducedTrees | None = None,
     ) -> None:
         self.objective = objective
         self._critic_base = critic_base
+        self._reduced = reduced
         self._aae_base = aae_base
         self.previous = previous
         self.weights = weights
@@ -342,9 +381,15 @@ class StepProblem:
         candidates = np.asarray(candidates, dtype=np.float64)
         n, m, _ = candidates.shape
         objective = self.objective
-        q_hat, predicted = objective.q_hat_candidates(
-            objective.critic_layout.with_actions(self._critic_base, candidates), candidates
-        )
+        scored = None
+        if objective.compiled is not None:
+            scored = self.reduced.score(candidates, self.low, self.high)
+        if scored is not None:
+            q_hat, predicted = scored.astype(np.float64), n * m
+        else:
+            q_hat, predicted = objective.q_hat_candidates(
+                objective.critic_layout.with_actions(self._critic_base, candidates), candidates
+            )
         phi = self._phi(candidates)
         self.n_rows += n * m
         self.n_critic_rows += predicted
@@ -420,6 +465,13 @@ class StepProblem:
         return objective.phi_lat(objective.aae_layout.with_actions(base, candidates))
 
     @property
+    def reduced(self) -> ReducedTrees:
+        """The critic's trees reduced to this step's action splits (built on first use)."""
+        if self._reduced is None:
+            self._reduced = self.objective.reduce(self._critic_base)
+        return self._reduced
+
+    @property
     def has_lines(self) -> bool:
         """Whether :meth:`critic_line` is available (the objective reads the critic's trees)."""
         return self.objective.lines is not None
@@ -447,6 +499,21 @@ class StepProblem:
         if lines is None:
             raise ValueError("critic_line needs an Objective built with exact_lines")
         actions = np.asarray(actions, dtype=np.float64)
+        if self.objective.compiled is not None:
+            size = lines.lattice.sizes[axis]
+            sums = self.reduced.line(actions, axis, size, self.low, self.high)
+        else:
+            sums = self._full_line(actions, axis)
+        points, valid = lines.lattice.points(axis, self.previous[:, axis])
+        at = lines.lattice.index(actions)[:, axis]
+        rows_n = np.arange(self.n)
+        estimate = sums + (np.asarray(q_at, dtype=np.float64) - sums[rows_n, at])[:, None]
+        candidates = np.repeat(actions[:, None, :], points.shape[1], axis=1)
+        candidates[:, :, axis] = points
+        return candidates, estimate, valid
+
+    def _full_line(self, actions: np.ndarray, axis: int) -> np.ndarray:
+        """:meth:`CriticLines.line` over the full trees at (n, d) ``actions``."""
         layout = self.objective.critic_layout
         base = self._critic_base
         rows = layout.with_actions(base, actions[:, None, :])
@@ -459,22 +526,22 @@ class StepProblem:
                 unheld[:, j] = base.rows[:, layout.integrator_columns[c]]
                 if held is not None and base.held is not None:
                     held[:, j] = base.held[:, c]
-        sums = lines.line(rows, held, unheld, axis)
-        points, valid = lines.lattice.points(axis, self.previous[:, axis])
-        at = lines.lattice.index(actions)[:, axis]
-        rows_n = np.arange(self.n)
-        estimate = sums + (np.asarray(q_at, dtype=np.float64) - sums[rows_n, at])[:, None]
-        candidates = np.repeat(actions[:, None, :], points.shape[1], axis=1)
-        candidates[:, :, axis] = points
-        return candidates, estimate, valid
+        assert self.objective.lines is not None
+        return self.objective.lines.line(rows, held, unheld, axis)
 
     def evaluate_one(self, episode: int, action: np.ndarray) -> float:
         """J of one episode at one action (one single-row critic and AAE call, like the authors)."""
         objective = self.objective
         candidate = np.asarray(action, dtype=np.float64).reshape(1, 1, -1)
-        q_hat = objective.q_hat(
-            objective.critic_layout.with_actions(self._critic_base.take([episode]), candidate)
-        )
+        scored = None
+        if objective.compiled is not None:
+            scored = self.reduced.take([episode]).score(candidate, self.low, self.high)
+        if scored is not None:
+            q_hat = scored[0].astype(np.float64)
+        else:
+            q_hat = objective.q_hat(
+                objective.critic_layout.with_actions(self._critic_base.take([episode]), candidate)
+            )
         phi = objective.phi_lat(
             objective.aae_layout.with_actions(self._aae_base.take([episode]), candidate)
         )
@@ -503,62 +570,5 @@ class StepProblem:
             self._aae_base.take(episodes),
             self.previous[episodes],
             self.weights[episodes],
+            None if self._reduced is None else self._reduced.take(episodes),
         )
-
-
-def _critic_forest(critic: Any) -> Any:
-    """The trees of an XGBoost critic (``critic.booster_``), or None when it has none."""
-    from hoflon_cli.control.lines import read_forest
-
-    booster = getattr(critic, "booster_", None)
-    if booster is None or not hasattr(booster, "save_raw"):
-        return None
-    try:
-        return read_forest(booster)
-    except ValueError:  # not a tree booster
-        return None
-
-
-def _critic_lines(
-    critic: Any, layout: FeatureLayout, spec: PlantSpec, knots: Sequence[np.ndarray]
-) -> Any:
-    """The exact line evaluator of an XGBoost critic, or None when its trees cannot be walked."""
-    from hoflon_cli.control.lines import ActionLattice, CriticLines
-
-    forest = _critic_forest(critic)
-    if forest is None:
-        return None
-    actions = dict(zip(layout.action_sources.tolist(), layout.action_columns.tolist(), strict=True))
-    owners = dict(
-        zip(layout.integrator_sources.tolist(), layout.integrator_columns.tolist(), strict=True)
-    )
-    d = spec.n_actions
-    try:
-        return CriticLines(
-            forest,
-            layout.n_features,
-            [actions.get(j, -1) for j in range(d)],
-            [owners.get(j, -1) for j in range(d)],
-            ActionLattice(spec.action_low, spec.action_high, knots),
-        )
-    except ValueError:  # a tree layout the walk does not handle: search without lines
-        return None
-
-
-def critic_action_knots(critic: Any, spec: PlantSpec) -> list[np.ndarray] | None:
-    """The split thresholds of each action in an XGBoost critic (None if it has no booster).
-
-    Reads ``critic.booster_`` (a fitted ``xgboost.Booster``) through
-    :func:`~hoflon_cli.control.lines.read_forest`; the feature order is the critic's
-    ``features`` (default ``spec.critic_features``).
-    """
-    forest = _critic_forest(critic)
-    if forest is None:
-        return None
-    features = list(model_features(critic, spec.critic_features))
-    inner = forest.left >= 0
-    split = forest.threshold.astype(np.float64)
-    return [
-        np.unique(split[inner & (forest.feature == features.index(name))])
-        for name in spec.action_names
-    ]

@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 
 from hoflon_cli.control.config import BatchedSolverConfig
-from hoflon_cli.control.lines import ActionLattice, float32_cell_range, read_forest
+from hoflon_cli.control.lines import ActionLattice, float32_cell_range
 from hoflon_cli.control.objective import Objective, critic_action_knots
 from hoflon_cli.control.solvers import BatchedSolver
+from hoflon_cli.learn.forest import read_forest
 from hoflon_cli.plants.registry import get_plant
 
 PAPER_PLANT, POLY_PLANT = get_plant("paper"), get_plant("poly")
@@ -137,7 +138,7 @@ def test_the_toy_critic_splits_between_held_and_unheld_integrators():
     forest = read_forest(critic.booster_)
     names = list(PAPER.critic_features)
     column = names.index(PAPER.integrators[0])
-    inner = (forest.left >= 0) & (forest.feature == column)
+    inner = ~forest.is_leaf & (forest.feature == column)
     thresholds = forest.threshold[inner]
     assert np.any((thresholds > -0.4) & (thresholds < 0.6))
 

@@ -177,7 +177,11 @@ def test_cell_sharing_is_exact_even_on_thresholds():
     critic = TinyXGBCritic()
     knots = critic_action_knots(critic, POLY)
     centre = np.zeros(9)
-    objective = Objective(POLY, critic, DistanceManifold(centre), knots=knots)
+    # the xgboost backend shares rows; the compiled one scores every candidate on reduced trees
+    objective = Objective(
+        POLY, critic, DistanceManifold(centre), knots=knots, critic_backend="xgboost"
+    )
+    compiled = Objective(POLY, critic, DistanceManifold(centre), knots=knots)
     rng = np.random.default_rng(1)
     n, m = 3, 300
     candidates = rng.uniform(0, 1, (n, m, 2))
@@ -189,16 +193,17 @@ def test_cell_sharing_is_exact_even_on_thresholds():
     candidates[:, 40:60, 1] = np.nextafter(t[:, 40:60], np.float32(1))
     candidates[:, 60:70, 0] = 1.0
     candidates[:, 70:80] = candidates[:, 60:70]  # exact duplicates share a row
-    obs = rng.uniform(0, 1, (n, 5))
-    problem = objective.problem(
-        obs,
+    state = (
+        rng.uniform(0, 1, (n, 5)),
         rng.uniform(0, 1, (n, 2)),
         rng.uniform(0, 1, (n, 2)),
         np.zeros((n, 2)),
         np.tile([1.0, 0.0, 0.0], (n, 1)),
         np.zeros((n, 2)),
     )
+    problem = objective.problem(*state)
     shared = problem.evaluate(candidates).q_hat
     rows = objective.critic_layout.with_actions(problem._critic_base, candidates)
     np.testing.assert_array_equal(shared.reshape(-1), critic.predict(rows))
     assert problem.n_critic_rows < n * m
+    np.testing.assert_array_equal(compiled.problem(*state).evaluate(candidates).q_hat, shared)

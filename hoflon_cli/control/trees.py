@@ -1,0 +1,331 @@
+"""The critic's trees as the decision reads them: full-row predictions and per-decision reduced trees.
+
+Candidates of one decision share their state: the observations, errors and integrators are
+fixed, only the actions vary, and each integrator takes one of two values (held when its action
+sits on a bound, unheld otherwise; docs/method.md §6). :class:`CriticTrees` packs the critic's
+:class:`~hoflon_cli.learn.forest.Forest` into 8 bytes a node and records which feature is an
+action or an integrator, once per objective. :meth:`CriticTrees.reduce` then resolves, for N
+episodes at once, every split on a state feature (and every integrator split that sends the
+held and the unheld value the same way); what is left of each tree splits only on actions and
+on "action j is on a bound" (:class:`ReducedTrees`): a paper-machine tree of depth 12 keeps
+about 40 of its ≈ 1 900 nodes.
+
+Scoring a candidate on the reduced trees reaches the leaf XGBoost's walk over the full row
+reaches, and the leaves are added in float32 onto the base score in tree order, as XGBoost
+does: the values are bit-identical to ``booster.inplace_predict`` on the candidates' rows. The
+exact line searches (:meth:`ReducedTrees.line`) walk the reduced trees with the same stack
+discipline as :class:`~hoflon_cli.control.lines.CriticLines` on the full trees, so their sums
+are bit-identical too.
+
+Everything is elementwise over episodes: an episode's reduced trees depend on its own state
+only, whatever batch it is reduced in. The kernels are in :mod:`hoflon_cli.control.tree_kernels`.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from hoflon_cli.control import tree_kernels as kernels
+from hoflon_cli.learn.forest import Forest
+
+if TYPE_CHECKING:
+    from hoflon_cli.control.features import FeatureLayout
+    from hoflon_cli.control.lines import ActionLattice
+    from hoflon_cli.plants.base import PlantSpec
+
+__all__ = ["CriticTrees", "ReducedTrees", "critic_trees", "critic_action_knots"]
+
+_MAX_DEPTH = 100
+"""Deepest tree the walks take (their stacks have 256 entries)."""
+
+
+class CriticTrees:
+    """A critic's forest packed for the decision, with the role of every feature.
+
+    Args:
+        forest: The critic's trees (:func:`hoflon_cli.learn.forest.read_forest`).
+        n_features: The critic's number of feature columns.
+        action_columns, integrator_columns: For each action (spec order), its feature column
+            and the column of the integrator it holds (−1 where the critic has none).
+        lattice: The cells along each action (for line searches), or None.
+
+    Raises:
+        ValueError: A tree layout the packed table cannot hold (more than 256 features,
+            trees deeper than 100 or too large), or splits on a column the critic lacks.
+    """
+
+    def __init__(
+        self,
+        forest: Forest,
+        n_features: int,
+        action_columns: Sequence[int],
+        integrator_columns: Sequence[int],
+        lattice: ActionLattice | None = None,
+    ) -> None:
+        leaf = forest.is_leaf
+        feature = forest.feature.astype(np.int64)
+        if feature.max(initial=0) >= n_features or forest.n_features > n_features:
+            raise ValueError("the trees use more features than the critic has")
+        if n_features > 256 or len(action_columns) >= kernels.INTEGRATOR:
+            raise ValueError("too many features or actions for the packed node table")
+        index = np.arange(len(leaf), dtype=np.int64)
+        offset = np.where(leaf, 0, forest.right.astype(np.int64) - index)
+        if np.any(~leaf & (forest.left != index + 1)) or offset.max(initial=0) >= 1 << 21:
+            raise ValueError("the trees are not in pre-order or too large for the node table")
+        self.depth = forest.depth
+        if self.depth > _MAX_DEPTH:
+            raise ValueError(f"trees deeper than {_MAX_DEPTH} levels")
+        self.n_features = n_features
+        self.n_actions = len(action_columns)
+        self.roots = forest.roots
+        self.base_score = forest.base_score
+        self.lattice = lattice
+        self.action_columns = np.asarray(action_columns, dtype=np.int64)
+        self.integrator_columns = np.asarray(integrator_columns, dtype=np.int64)
+        self.code = (
+            (offset << kernels.OFFSET_SHIFT)
+            | np.where(leaf, kernels.LEAF, 0)
+            | np.where(forest.default_left & ~leaf, kernels.DEFAULT_LEFT, 0)
+            | np.where(leaf, 0, feature)
+        ).astype(np.int32)
+        self.thr = forest.threshold.copy()
+        self.kind = np.zeros(256, dtype=np.int64)
+        # the lattice split position of an action split: how many line cells lie left of it
+        self.position = np.zeros(len(leaf), dtype=np.int32)
+        for axis, column in enumerate(self.action_columns):
+            if column >= 0:
+                self.kind[column] = 1 + axis
+                at = ~leaf & (feature == column)
+                if lattice is not None:
+                    self.position[at] = lattice.split_position(axis, self.thr[at])
+        for axis, column in enumerate(self.integrator_columns):
+            if column >= 0:
+                self.kind[column] = kernels.INTEGRATOR + axis
+        self._room = 64 * len(self.roots)  # reduced nodes per episode to allocate (grows)
+
+    def predict(self, rows: np.ndarray) -> np.ndarray:
+        """float32 predictions of full critic rows (n, n_features): XGBoost's, bit for bit."""
+        x = np.ascontiguousarray(rows, dtype=np.float32)
+        out = np.empty(len(x), dtype=np.float32)
+        kernels.predict_kernel(self.code, self.thr, self.roots, self.base_score, x, out)
+        return out
+
+    def integrator_values(
+        self, rows: np.ndarray, held: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Each action's integrator when unheld and when held, float32 (n, d).
+
+        Args:
+            rows: (n, n_features) state rows (unheld integrators).
+            held: (n, d) held value of each action's integrator (None: never held, the
+                unheld value is used).
+        """
+        n, d = len(rows), self.n_actions
+        unheld = np.zeros((n, d), dtype=np.float32)
+        for axis, column in enumerate(self.integrator_columns):
+            if column >= 0:
+                unheld[:, axis] = rows[:, column]
+        if held is None:
+            return unheld, unheld
+        held32 = np.where(self.integrator_columns >= 0, held, 0.0).astype(np.float32)
+        return unheld, held32
+
+    def reduce(self, rows: np.ndarray, held: np.ndarray | None) -> ReducedTrees:
+        """The trees of N episodes reduced to their action and bound splits.
+
+        Args:
+            rows: (n, n_features) each episode's state row: observations, errors, unheld
+                integrators (action columns are ignored).
+            held: (n, d) held value of each action's integrator, or None (never held).
+        """
+        x = np.ascontiguousarray(rows, dtype=np.float32)
+        unheld, held32 = self.integrator_values(rows, held)
+        n, n_trees = len(x), len(self.roots)
+        roots = np.empty((n, n_trees), dtype=np.int32)
+        depth = np.empty((n, n_trees), dtype=np.int32)
+        while True:  # the table's size only decides whether it fits, never what it holds
+            room = max(1, n) * self._room
+            nodes = np.empty((room, 4), dtype=np.int32)
+            values = np.empty(room, dtype=np.float32)
+            count = kernels.reduce_kernel(
+                self.code,
+                self.thr,
+                self.position,
+                self.kind,
+                self.roots,
+                x,
+                held32,
+                unheld,
+                self.n_actions,
+                nodes,
+                values,
+                roots,
+                depth,
+            )
+            if count >= 0:
+                break
+            self._room *= 2
+        return ReducedTrees(
+            nodes[:count], values[:count], roots, depth, self.base_score, self.n_actions
+        )
+
+
+class ReducedTrees:
+    """Per-episode trees that split only on actions and on "action j sits on a bound".
+
+    The node table is described in :mod:`hoflon_cli.control.tree_kernels`; ``roots[e, t]``
+    is tree t of episode e and ``depth[e, t]`` its deepest leaf.
+    """
+
+    def __init__(
+        self,
+        nodes: np.ndarray,
+        values: np.ndarray,
+        roots: np.ndarray,
+        depth: np.ndarray,
+        base_score: np.float32,
+        n_actions: int,
+    ) -> None:
+        self.nodes = nodes
+        self.values = values
+        self.roots = roots
+        self.depth = depth
+        self.base_score = base_score
+        self.n_actions = n_actions
+
+    @property
+    def n(self) -> int:
+        """Number of episodes."""
+        return len(self.roots)
+
+    def take(self, episodes: Any) -> ReducedTrees:
+        """The trees of some episodes (sharing the node table)."""
+        return ReducedTrees(
+            self.nodes,
+            self.values,
+            self.roots[episodes],
+            self.depth[episodes],
+            self.base_score,
+            self.n_actions,
+        )
+
+    def score(self, candidates: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray | None:
+        """Q̂ of candidates (n, m, d) of each episode, float32 (n, m), equal to XGBoost's.
+
+        A candidate's integrator j is held when its action j is on (or beyond) a bound, as
+        :meth:`~hoflon_cli.control.features.FeatureLayout.with_actions` builds the rows.
+
+        Returns:
+            The values, or None when a candidate has a missing (NaN) action: the fixed-length
+            walks do not follow default children, so the caller predicts full rows instead.
+        """
+        candidates = np.asarray(candidates, dtype=np.float64)
+        n, m, d = candidates.shape
+        features = np.empty((n, m, 2 * d), dtype=np.float32)
+        features[:, :, :d] = candidates
+        np.logical_or(candidates <= low, candidates >= high, out=features[:, :, d:])
+        if np.isnan(features[:, :, :d]).any():
+            return None
+        out = np.empty((n, m), dtype=np.float32)
+        kernels.score_kernel(
+            self.nodes, self.values, self.roots, self.depth, self.base_score, features, out
+        )
+        return out
+
+    def line(
+        self, actions: np.ndarray, axis: int, size: int, low: np.ndarray, high: np.ndarray
+    ) -> np.ndarray:
+        """Sum of leaf values at every lattice cell along ``axis``, the other actions fixed.
+
+        The same walk as :meth:`~hoflon_cli.control.lines.CriticLines.line` (and the same
+        float64 sums) on the reduced trees.
+
+        Args:
+            actions: (n, d) the current actions.
+            axis: The action that varies.
+            size: Number of lattice indices along ``axis``.
+            low, high: (d,) action bounds.
+
+        Returns:
+            (n, size) float64: Q̂ minus the base score, up to float32 rounding.
+        """
+        actions = np.asarray(actions, dtype=np.float64)
+        on_bound = np.ascontiguousarray((actions <= low) | (actions >= high))
+        steps = kernels.reduced_line_kernel(
+            self.nodes,
+            self.values,
+            self.roots,
+            np.ascontiguousarray(actions, dtype=np.float32),
+            on_bound,
+            axis,
+            size,
+        )
+        return np.cumsum(steps, axis=1)[:, :size]
+
+
+def _critic_forest(critic: Any) -> Forest | None:
+    """The trees of an XGBoost critic (``critic.booster_``), or None when it has none."""
+    from hoflon_cli.learn.forest import read_forest
+
+    booster = getattr(critic, "booster_", None)
+    if booster is None or not hasattr(booster, "save_raw"):
+        return None
+    try:
+        return read_forest(booster)
+    except ValueError:  # not a plain tree booster
+        return None
+
+
+def critic_trees(
+    critic: Any, layout: FeatureLayout, spec: PlantSpec, lattice: ActionLattice | None = None
+) -> CriticTrees | None:
+    """The tagged trees of an XGBoost critic, or None when it has none the walks can read.
+
+    Args:
+        critic: The critic (its trees are ``critic.booster_``).
+        layout: The critic's feature layout.
+        spec: The plant spec.
+        lattice: The cells along each action, for line searches (None: no lines).
+    """
+    forest = _critic_forest(critic)
+    if forest is None:
+        return None
+    actions = dict(zip(layout.action_sources.tolist(), layout.action_columns.tolist(), strict=True))
+    owners = dict(
+        zip(layout.integrator_sources.tolist(), layout.integrator_columns.tolist(), strict=True)
+    )
+    d = spec.n_actions
+    try:
+        return CriticTrees(
+            forest,
+            layout.n_features,
+            [actions.get(j, -1) for j in range(d)],
+            [owners.get(j, -1) for j in range(d)],
+            lattice,
+        )
+    except ValueError:  # a tree layout the walks do not handle: the critic's own predict
+        return None
+
+
+def critic_action_knots(critic: Any, spec: PlantSpec) -> list[np.ndarray] | None:
+    """The split thresholds of each action in an XGBoost critic (None if it has no booster).
+
+    Reads ``critic.booster_`` (a fitted ``xgboost.Booster``) through
+    :func:`~hoflon_cli.learn.forest.read_forest`; the feature order is the critic's
+    ``features`` (default ``spec.critic_features``).
+    """
+    forest = _critic_forest(critic)
+    if forest is None:
+        return None
+    from hoflon_cli.control.features import model_features
+
+    features = list(model_features(critic, spec.critic_features))
+    inner = ~forest.is_leaf
+    split = forest.threshold.astype(np.float64)
+    feature = forest.feature
+    return [
+        np.unique(split[inner & (feature == features.index(name))]) for name in spec.action_names
+    ]
