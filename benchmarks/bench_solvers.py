@@ -9,6 +9,12 @@ least the portfolio's minus 1e-9. It also times the batched solver on all states
 lockstep batch (the amortised cost per episode-step in closed-loop evaluation) and the
 critic's prediction cost per row.
 
+The batched solver runs with both critic backends (``[control] critic_backend``: the reduced
+trees, "compiled", and XGBoost's own predictions, "xgboost") on every state in the same run:
+``batched`` is the config's backend, ``batched_<other>`` the other, and ``backends`` says on how
+many states they chose identical actions and how their objectives compare.
+``--portfolio-states N`` solves only the first N states with the portfolio (seconds each).
+
 Single-state solves run the critic on ``--threads`` threads (default 1: fastest for one-row
 and few-hundred-row calls, above all on a busy machine); the lockstep batch uses all cores.
 
@@ -106,8 +112,15 @@ def bench(
     n_states: int,
     threads: int = 1,
     save: Path | None = None,
+    portfolio_states: int | None = None,
 ) -> dict:
-    """Latency and objective of both solvers on ``n_states`` recorded states."""
+    """Latency and objective of both solvers on ``n_states`` recorded states.
+
+    The batched solver runs with both critic backends in the same run, each state solved by
+    each: ``batched`` uses ``config.critic_backend`` and ``batched_<other>`` the other one; their
+    actions and objectives are compared state by state. The portfolio (on the first
+    ``portfolio_states`` states, default all) calls XGBoost, as the authors' code does.
+    """
     from hoflon_cli.control.decision import DecisionMaker
     from hoflon_cli.control.objective import critic_action_knots
     from hoflon_cli.control.solvers import BatchedSolver, PortfolioSolver
@@ -116,7 +129,13 @@ def bench(
     definition = get_plant(plant)
     spec = definition.spec
     # the controller's own objective (scales, critic knots, exact lines) and warm start
+    backend = config.critic_backend
+    other = "xgboost" if backend == "compiled" else "compiled"
     decision = DecisionMaker(definition, critic, aae, config)
+    started = time.perf_counter()
+    reference = DecisionMaker(definition, critic, aae, replace(config, critic_backend=other))
+    init_other_s = time.perf_counter() - started
+    objectives = {backend: decision.objective, other: reference.objective}
     scales, objective = decision.scales, decision.objective
     knots = critic_action_knots(critic, spec)
     states = _states(frame, definition, n_states, decision.initial, seed=1)
@@ -125,9 +144,10 @@ def bench(
     warp = knots if config.batched.warp == "critic" else None
     batched = BatchedSolver(config.batched, spec.action_low, spec.action_high, warp)
     portfolio = PortfolioSolver(config.portfolio, spec.action_low, spec.action_high)
+    n_portfolio = n_states if portfolio_states is None else min(portfolio_states, n_states)
 
-    def problem(rows: Any) -> Any:
-        return objective.problem(
+    def problem(rows: Any, name: str = backend) -> Any:
+        return objectives[name].problem(
             states["observations"][rows],
             states["errors"][rows],
             states["advanced"][rows],
@@ -139,37 +159,57 @@ def bench(
     booster = getattr(critic, "booster_", None)
     if booster is not None and threads > 0:  # single-state solves: one thread is fastest
         booster.set_param({"nthread": threads})
-    fast_ms, slow_ms, fast_a, slow_a, slow_evals = [], [], [], [], []
+    for name in objectives:  # compile and warm both paths before timing
+        batched.solve(problem([0], name), states["previous"][[0]])
+    ms: dict[str, list[float]] = {backend: [], other: []}
+    found: dict[str, list[np.ndarray]] = {backend: [], other: []}
+    slow_ms, slow_a, slow_evals = [], [], []
     for i in range(n_states):
         rows = [i]
-        started = time.perf_counter()
-        fast_a.append(batched.solve(problem(rows), states["previous"][rows]).actions[0])
-        fast_ms.append(1e3 * (time.perf_counter() - started))
-        started = time.perf_counter()
-        result = portfolio.solve(problem(rows), states["previous"][rows])
-        slow_ms.append(1e3 * (time.perf_counter() - started))
-        slow_a.append(result.actions[0])
-        slow_evals.append(int(result.n_evaluations[0]))
+        for name in (backend, other):
+            started = time.perf_counter()
+            found[name].append(
+                batched.solve(problem(rows, name), states["previous"][rows]).actions[0]
+            )
+            ms[name].append(1e3 * (time.perf_counter() - started))
+        if i < n_portfolio:
+            started = time.perf_counter()
+            result = portfolio.solve(problem(rows, "xgboost"), states["previous"][rows])
+            slow_ms.append(1e3 * (time.perf_counter() - started))
+            slow_a.append(result.actions[0])
+            slow_evals.append(int(result.n_evaluations[0]))
+    fast_ms, fast_a, other_a = ms[backend], found[backend], found[other]
     every = np.arange(n_states)
-    rescored = problem(every).evaluate(np.stack([fast_a, slow_a], axis=1)).total
-    fast_j, slow_j = rescored[:, 0], rescored[:, 1]
+    rescored = problem(every).evaluate(np.stack([fast_a, other_a], axis=1)).total
+    fast_j, other_j = rescored[:, 0], rescored[:, 1]
+    some = np.arange(n_portfolio)
+    slow_j = fast_j[:0]
+    if n_portfolio:
+        slow_j = problem(some).evaluate(np.asarray(slow_a)[:, None, :]).total[:, 0]
     if save is not None:  # per-state results, for studying where the solvers differ
         np.savez(
             save,
             portfolio_actions=np.asarray(slow_a),
             fast_actions=np.asarray(fast_a),
+            other_backend_actions=np.asarray(other_a),
             portfolio_objective=slow_j,
             fast_objective=fast_j,
+            other_backend_objective=other_j,
             portfolio_ms=np.asarray(slow_ms),
             fast_ms=np.asarray(fast_ms),
+            other_backend_ms=np.asarray(ms[other]),
         )
 
     if booster is not None:
         booster.set_param({"nthread": 0})  # lockstep batches: all cores
-    lockstep = problem(every)
-    started = time.perf_counter()
-    batched.solve(lockstep, states["previous"])
-    lockstep_ms = 1e3 * (time.perf_counter() - started) / n_states
+    lockstep_ms = {}
+    for name in (backend, other):
+        lockstep = problem(every, name)
+        started = time.perf_counter()
+        batched.solve(lockstep, states["previous"])
+        lockstep_ms[name] = 1e3 * (time.perf_counter() - started) / n_states
+        if name == backend:
+            counts = lockstep
 
     X = objective.critic_layout.with_actions(
         objective.critic_layout.base(states["observations"], states["errors"], states["advanced"]),
@@ -184,8 +224,9 @@ def bench(
         critic.predict(X[:1])
     single_row_ms = 1e3 * (time.perf_counter() - started) / 20
 
-    fast_stats, slow_stats = _percentiles(fast_ms), _percentiles(slow_ms)
-    return {
+    fast_stats, other_stats = _percentiles(fast_ms), _percentiles(ms[other])
+    fast_a, other_a = np.asarray(fast_a), np.asarray(other_a)
+    result = {
         "plant": plant,
         "n_states": n_states,
         "critic_threads_single_state": threads,
@@ -196,35 +237,61 @@ def bench(
         "scales": scales.to_dict(),
         "batched": {
             **fast_stats,
+            "critic_backend": backend,
             "rows_per_step": batched.rows_per_step,
-            "critic_rows_per_step": lockstep.n_critic_rows / n_states,
-            "model_calls_per_step": lockstep.n_calls,
-            "critic_calls_per_step": lockstep.n_critic_calls,
+            "critic_rows_per_step": counts.n_critic_rows / n_states,
+            "model_calls_per_step": counts.n_calls,
+            "critic_calls_per_step": counts.n_critic_calls,
             "line_rounds": config.batched.line_rounds,
             "line_from_previous": config.batched.line_from_previous,
-            "lockstep_ms_per_state": lockstep_ms,
+            "lockstep_ms_per_state": lockstep_ms[backend],
             "mean_objective": float(fast_j.mean()),
         },
-        "portfolio": {
-            **slow_stats,
-            "methods": list(config.portfolio.methods),
-            "mean_evaluations": float(np.mean(slow_evals)),
-            "mean_objective": float(slow_j.mean()),
+        f"batched_{other}": {
+            **other_stats,
+            "critic_backend": other,
+            "lockstep_ms_per_state": lockstep_ms[other],
+            "decision_maker_init_s": init_other_s,
+            "mean_objective": float(other_j.mean()),
         },
-        "latency_ratio_p50": slow_stats["p50_ms"] / fast_stats["p50_ms"],
-        "latency_ratio_mean": slow_stats["mean_ms"] / fast_stats["mean_ms"],
-        "fraction_fast_ge_portfolio": float(np.mean(fast_j >= slow_j - 1e-9)),
-        "mean_objective_gap": float(np.mean(fast_j - slow_j)),
-        "worst_objective_gap": float(np.min(fast_j - slow_j)),
-        "fraction_fast_ge_portfolio_rel1e-6": float(
-            np.mean(fast_j >= slow_j - 1e-6 * np.maximum(np.abs(slow_j), 1.0))
-        ),
-        "fraction_fast_ge_portfolio_rel1e-4": float(
-            np.mean(fast_j >= slow_j - 1e-4 * np.maximum(np.abs(slow_j), 1.0))
-        ),
+        "backends": {
+            "p50_speedup": other_stats["p50_ms"] / fast_stats["p50_ms"],
+            "fraction_identical_actions": float(np.mean(np.all(fast_a == other_a, axis=1))),
+            "fraction_identical_objective": float(np.mean(fast_j == other_j)),
+            f"fraction_{backend}_objective_ge_{other}": float(np.mean(fast_j >= other_j)),
+            "worst_objective_gap": float(np.min(fast_j - other_j)),
+        },
         "critic_us_per_row": per_row_us,
         "critic_single_row_ms": single_row_ms,
     }
+    if n_portfolio:
+        slow_stats = _percentiles(slow_ms)
+        ours = fast_j[:n_portfolio]
+        ratio = np.asarray(slow_ms) / np.asarray(fast_ms[:n_portfolio])
+        result["portfolio"] = {
+            **slow_stats,
+            "n_states": n_portfolio,
+            "critic_backend": "xgboost",
+            "methods": list(config.portfolio.methods),
+            "mean_evaluations": float(np.mean(slow_evals)),
+            "mean_objective": float(slow_j.mean()),
+        }
+        result |= {
+            "latency_ratio_p50": slow_stats["p50_ms"]
+            / _percentiles(fast_ms[:n_portfolio])["p50_ms"],
+            "latency_ratio_mean": float(np.mean(slow_ms) / np.mean(fast_ms[:n_portfolio])),
+            "latency_ratio_median_per_state": float(np.median(ratio)),
+            "fraction_fast_ge_portfolio": float(np.mean(ours >= slow_j - 1e-9)),
+            "mean_objective_gap": float(np.mean(ours - slow_j)),
+            "worst_objective_gap": float(np.min(ours - slow_j)),
+            "fraction_fast_ge_portfolio_rel1e-6": float(
+                np.mean(ours >= slow_j - 1e-6 * np.maximum(np.abs(slow_j), 1.0))
+            ),
+            "fraction_fast_ge_portfolio_rel1e-4": float(
+                np.mean(ours >= slow_j - 1e-4 * np.maximum(np.abs(slow_j), 1.0))
+            ),
+        }
+    return result
 
 
 def main() -> None:
@@ -250,6 +317,16 @@ def main() -> None:
     parser.add_argument(
         "--save", type=Path, help="write the per-state actions, objectives and times (.npz)"
     )
+    parser.add_argument(
+        "--portfolio-states",
+        type=int,
+        help="solve only the first N states with the portfolio (0: none; default all)",
+    )
+    parser.add_argument(
+        "--critic-backend",
+        choices=["compiled", "xgboost"],
+        help="the backend of the 'batched' figures (default the config's; the other is run too)",
+    )
     args = parser.parse_args()
     out = []
     for plant in args.plant or ["poly", "paper"]:
@@ -271,7 +348,19 @@ def main() -> None:
             save = None
             if args.save is not None:
                 save = args.save.with_name(f"{args.save.stem}_{plant}_{label}.npz")
-            result = bench(plant, cfg, frame, critic, aae, args.n_states, args.threads, save)
+            if args.critic_backend is not None:
+                cfg = replace(cfg, critic_backend=args.critic_backend)
+            result = bench(
+                plant,
+                cfg,
+                frame,
+                critic,
+                aae,
+                args.n_states,
+                args.threads,
+                save,
+                args.portfolio_states,
+            )
             result["models"] = source
             result["setting"] = label
             out.append(result)
