@@ -5,12 +5,17 @@ Runs :func:`hoflon_cli.evaluate.closed_loop.evaluate` with the shipped ``[contro
 does, and reports the wall time, the reward, the solve time per step and the load average.
 ``--compare-portfolio N`` also runs the authors' portfolio on the first N of the same episodes
 and the fast solver on those N alone, so the mean rewards on identical seeds can be compared
-(the portfolio takes seconds per step: keep N small).
+(the portfolio takes seconds per step: keep N small). ``--compare-backends N`` runs the first N
+episodes with each critic backend (``[control] critic_backend``: "compiled", the reduced trees,
+and "xgboost", today's path) and reports whether the rewards and every action are identical
+(``actions_sha256`` hashes all actions taken), with both wall times.
 
 Usage::
 
     .venv/bin/python benchmarks/bench_closed_loop.py --plant paper --models DIR --jobs 2
     .venv/bin/python benchmarks/bench_closed_loop.py --plant poly --small --episodes 4
+    .venv/bin/python benchmarks/bench_closed_loop.py --plant paper --models DIR --episodes 1 \
+        --jobs 1 --compare-backends 1
 
 ``--models DIR`` expects ``DIR/data.parquet``, ``DIR/critic`` and ``DIR/aae``; without it the
 models are trained here (``--small``: the small profile) as in ``bench_solvers.py``.
@@ -19,6 +24,7 @@ models are trained here (``--small``: the small profile) as in ``bench_solvers.p
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import sys
@@ -36,11 +42,13 @@ from bench_solvers import _models  # noqa: E402  (shared model loading / trainin
 __all__ = ["main", "run"]
 
 
-def _summary(rollout: Any, wall: float) -> dict[str, Any]:
+def _summary(rollout: Any, wall: float, actions: Any = ()) -> dict[str, Any]:
     episodes = rollout.episodes
     reward = episodes["cumulative_reward"].to_numpy()
     solve = rollout.frame["solve_ms"].to_numpy() if "solve_ms" in rollout.frame else np.zeros(1)
+    taken = rollout.frame[list(actions)].to_numpy(np.float64)
     return {
+        "actions_sha256": hashlib.sha256(np.ascontiguousarray(taken).tobytes()).hexdigest(),
         "wall_seconds": wall,
         "n_episodes": int(len(episodes)),
         "n_not_ok": int((episodes["status"] != "ok").sum()),
@@ -62,7 +70,7 @@ def run(plant: str, config: Any, critic: Any, aae: Any, episodes: int, jobs: int
     controller = HoflonController(definition, critic, aae, config)
     started = time.perf_counter()
     rollout = evaluate(definition, controller, episodes, 0, jobs=jobs)
-    return _summary(rollout, time.perf_counter() - started)
+    return _summary(rollout, time.perf_counter() - started, definition.spec.action_names)
 
 
 def main() -> None:
@@ -81,6 +89,13 @@ def main() -> None:
     parser.add_argument("--profile", help="named settings overlay of the package (e.g. fast)")
     parser.add_argument(
         "--compare-portfolio", type=int, default=0, metavar="N", help="episodes for the portfolio"
+    )
+    parser.add_argument(
+        "--compare-backends",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also run the first N episodes with each critic backend (compiled, xgboost)",
     )
     args = parser.parse_args()
     out = []
@@ -106,6 +121,21 @@ def main() -> None:
                 "episodes": n,
                 "fast": run(plant, config, critic, aae, n, args.jobs),
                 "portfolio": run(plant, portfolio, critic, aae, n, args.jobs),
+            }
+        if args.compare_backends:
+            n = args.compare_backends
+            runs = {
+                name: run(plant, replace(config, critic_backend=name), critic, aae, n, args.jobs)
+                for name in ("compiled", "xgboost")
+            }
+            fast, slow = runs["compiled"], runs["xgboost"]
+            result["backends"] = {
+                "episodes": n,
+                **runs,
+                "identical_rewards": fast["reward_per_episode"] == slow["reward_per_episode"],
+                "identical_actions": fast["actions_sha256"] == slow["actions_sha256"],
+                "wall_ratio": slow["wall_seconds"] / fast["wall_seconds"],
+                "solve_p50_ratio": slow["solve_ms_p50"] / fast["solve_ms_p50"],
             }
         result["load_average_after"] = list(os.getloadavg())
         out.append(result)
