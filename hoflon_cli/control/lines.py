@@ -94,6 +94,13 @@ class ActionLattice:
         """Number of lattice indices along each action (cells plus the two bounds)."""
         return tuple(len(x) for x in self.lower)
 
+    def index_along(self, actions: np.ndarray, axis: int) -> np.ndarray:
+        """Lattice index along ``axis`` of each action (shape (..., d)): ``index(...)[..., axis]``."""
+        a = np.asarray(actions, dtype=np.float64)[..., axis]
+        cell = 1 + np.searchsorted(self._inner[axis], a.astype(np.float32), side="right")
+        top = len(self.lower[axis]) - 1
+        return np.where(a <= self.low[axis], 0, np.where(a >= self.high[axis], top, cell))
+
     def index(self, actions: np.ndarray) -> np.ndarray:
         """Lattice index of each action (shape (..., d)), as the critic sees it.
 

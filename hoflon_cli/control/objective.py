@@ -505,7 +505,7 @@ class StepProblem:
         else:
             sums = self._full_line(actions, axis)
         points, valid = lines.lattice.points(axis, self.previous[:, axis])
-        at = lines.lattice.index(actions)[:, axis]
+        at = lines.lattice.index_along(actions, axis)
         rows_n = np.arange(self.n)
         estimate = sums + (np.asarray(q_at, dtype=np.float64) - sums[rows_n, at])[:, None]
         candidates = np.repeat(actions[:, None, :], points.shape[1], axis=1)

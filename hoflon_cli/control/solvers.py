@@ -106,8 +106,11 @@ class ActionWarp:
         # cell edges as a float32-comparing tree ensemble sees them (x is in the cell of
         # t_{c-1} <= float32(x) < t_c); None without knots
         self._edges = None
+        self._ranges: list[tuple[np.ndarray, np.ndarray]] = []
         if knots is not None:
             self._edges = [np.unique(np.asarray(k, dtype=np.float32)) for k in knots]
+            # every cell's float64 range, computed once (the cells are fixed): looked up per call
+            self._ranges = [float32_cell_range(e, np.arange(len(e) + 1)) for e in self._edges]
 
     @property
     def n_cells(self) -> tuple[int, ...]:
@@ -138,8 +141,8 @@ class ActionWarp:
         for j, edges in enumerate(self._edges):
             values = cells_of[..., j].astype(np.float32)
             c = np.searchsorted(edges, values, side="right")
-            lower, upper = float32_cell_range(edges, c)
-            out[..., j] = np.clip(points[..., j], lower, upper)
+            lower, upper = self._ranges[j]
+            out[..., j] = np.clip(points[..., j], lower[c], upper[c])
         return np.clip(out, self.low, self.high)
 
     @property
@@ -160,7 +163,7 @@ class ActionWarp:
         lower, upper = np.empty_like(a), np.empty_like(a)
         for j, edges in enumerate(self._edges):
             c = np.searchsorted(edges, a[:, j].astype(np.float32), side="right")
-            lo, hi = float32_cell_range(edges, c)
+            lo, hi = self._ranges[j][0][c], self._ranges[j][1][c]
             inside_low = np.nextafter(self.low[j], np.inf)
             inside_high = np.nextafter(self.high[j], -np.inf)
             on_bound = (a[:, j] <= self.low[j]) | (a[:, j] >= self.high[j])
