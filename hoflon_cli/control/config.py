@@ -151,6 +151,11 @@ class ControlConfig:
     action splits and walked in numba, ``hoflon_cli.control.trees``) or "xgboost"
     (``inplace_predict`` on full rows). Both give bit-identical values, hence the same actions;
     "compiled" is several times faster."""
+    manifold_pass: Literal["torch", "numpy"] = "torch"
+    """How the AAE scores φ_lat (``hoflon_cli.learn.aae_scoring``): "torch" calls the kernels of
+    its networks directly (their values bit for bit, hence the actions of the module calls) and
+    "numpy" runs in NumPy float32 without torch in the process (equal to float32 rounding, which
+    now and then moves an action by ≈ 1e-5: docs/benchmarks.md)."""
     batched: BatchedSolverConfig = field(default_factory=BatchedSolverConfig)
     """Settings of the batched solver."""
     portfolio: PortfolioConfig = field(default_factory=PortfolioConfig)
@@ -162,6 +167,10 @@ class ControlConfig:
         if self.critic_backend not in ("compiled", "xgboost"):
             raise ConfigError(
                 f"critic_backend must be 'compiled' or 'xgboost', got {self.critic_backend!r}"
+            )
+        if self.manifold_pass not in ("torch", "numpy"):
+            raise ConfigError(
+                f"manifold_pass must be 'torch' or 'numpy', got {self.manifold_pass!r}"
             )
         if self.phi_space not in ("raw", "scaled"):
             raise ConfigError(f"phi_space must be 'raw' or 'scaled', got {self.phi_space!r}")

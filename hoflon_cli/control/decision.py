@@ -144,6 +144,12 @@ class Decision:
     """Wall time of the whole batch's decision."""
 
 
+def _manifold_pass(aae: ManifoldLike, kind: str) -> ManifoldLike:
+    """``aae`` scoring with the pass ``kind`` (an AAE without a choice of pass as it is)."""
+    select = getattr(aae, "with_scoring", None)
+    return aae if select is None else select(kind)
+
+
 class DecisionMaker:
     """The frozen critic and AAE with the controller's settings: state in, action out.
 
@@ -167,6 +173,7 @@ class DecisionMaker:
         spec = plant.spec
         self.spec = spec
         self.config = config
+        aae = _manifold_pass(aae, config.manifold_pass)
         self.scales = scales if scales is not None else objective_scales(critic, aae, config)
         # the critic's split thresholds: exact cell sharing and the batched solver's warp
         knots = critic_action_knots(critic, spec)

@@ -75,7 +75,7 @@ def build_policy(plant: PlantDefinition, strategy: str, models: ModelChoice, set
         return IQLController(plant, load_iql(plant, models))
     from hoflon_cli.control.controller import HoflonController
 
-    critic, aae = load_critic_and_aae(plant, models)
+    critic, aae = load_critic_and_aae(plant, models, manifold_pass=settings.manifold_pass)
     return HoflonController(plant, critic, aae, settings)
 
 

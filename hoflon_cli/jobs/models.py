@@ -141,8 +141,13 @@ def resolve_models(
     return ModelChoice(dataset=dataset, **chosen)
 
 
-def load_critic_and_aae(plant: PlantDefinition, models: ModelChoice) -> tuple[Any, Any]:
+def load_critic_and_aae(
+    plant: PlantDefinition, models: ModelChoice, *, manifold_pass: str = "torch"
+) -> tuple[Any, Any]:
     """The frozen critic and AAE of ``models``, checked against the plant's features.
+
+    ``manifold_pass`` is how the AAE will score (``[control] manifold_pass``): with "numpy" its
+    torch weights are not read, and torch is not imported.
 
     Raises:
         ArtifactError: A model of another plant, or with features the plant does not define.
@@ -152,7 +157,7 @@ def load_critic_and_aae(plant: PlantDefinition, models: ModelChoice) -> tuple[An
 
     spec = plant.spec
     critic = QCritic.load(models.critic.path, plant=spec.id, features=spec.critic_features)
-    aae = AdversarialAutoencoder.load(models.aae.path, plant=spec.id)
+    aae = AdversarialAutoencoder.load(models.aae.path, plant=spec.id, scoring=manifold_pass)
     allowed = (tuple(spec.aae_features), tuple(spec.aae_features_with_integrators))
     if tuple(aae.features) not in allowed:
         raise ArtifactError(

@@ -86,7 +86,7 @@ def shadow(
     chosen = parse_runs(runs, [int(r) for r in np.unique(data.frame["run_id"].to_numpy())])
     if plot_run is not None and plot_run not in chosen:
         raise HoflonError(f"--plot-run {plot_run} is not among the replayed runs")
-    q_model, manifold = load_critic_and_aae(plant, models)
+    q_model, manifold = load_critic_and_aae(plant, models, manifold_pass=control.manifold_pass)
     n_rows = int(data.frame["run_id"].isin(chosen).sum())
     with progress(f"{spec.short}: shadow replay", n_rows) as advance:
         result = shadow_replay(

@@ -30,8 +30,7 @@ from __future__ import annotations
 import copy
 import pickle
 import time
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
@@ -41,6 +40,23 @@ import pandas as pd
 
 from hoflon_cli.config import config_from_dict, config_to_dict, require
 from hoflon_cli.errors import ArtifactError, DatasetError
+from hoflon_cli.learn.aae_scoring import (
+    WEIGHTS_FILE,
+    ManifoldPass,
+    TorchPass,
+    read_weights,
+    scoring_arrays,
+    write_weights,
+)
+from hoflon_cli.learn.aae_train import (
+    Loop,
+    deterministic_cpu,
+    gan_discriminator_loss,
+    gan_generator_loss,
+    gradient_penalty,
+    initialise,
+    train_networks,
+)
 from hoflon_cli.learn.critic import Progress, check_holdout
 from hoflon_cli.learn.features import (
     as_matrix,
@@ -71,6 +87,7 @@ __all__ = [
     "gan_generator_loss",
     "gradient_penalty",
     "Space",
+    "Scoring",
 ]
 
 Space = Literal["scaled", "raw"]
@@ -210,76 +227,32 @@ def _build_networks(arch: dict[str, Any]) -> torch.nn.ModuleDict:
     )
 
 
-def _initialise(networks: torch.nn.Module, generator: torch.Generator) -> None:
-    """Xavier-uniform weights and zero biases on every linear layer, drawn from ``generator``."""
-    from torch import nn
-
-    for module in networks.modules():
-        if isinstance(module, nn.Linear):
-            nn.init.xavier_uniform_(module.weight, generator=generator)
-            nn.init.zeros_(module.bias)
-
-
-@contextmanager
-def _deterministic_cpu(n_threads: int) -> Iterator[None]:
-    """Fixed torch thread count and deterministic algorithms, restored on exit."""
-    import torch
-
-    threads = torch.get_num_threads()
-    deterministic = torch.are_deterministic_algorithms_enabled()
-    torch.set_num_threads(max(1, n_threads))
-    torch.use_deterministic_algorithms(True)
-    try:
-        yield
-    finally:
-        torch.use_deterministic_algorithms(deterministic)
-        torch.set_num_threads(threads)
-
-
-# ------------------------------------------------------------------------------------ losses
-
-
-def gan_discriminator_loss(real_logits: torch.Tensor, fake_logits: torch.Tensor) -> torch.Tensor:
-    """BCE(D(z_prior), 1) + BCE(D(enc(x)), 0), each a mean over its batch (D = sigmoid∘logits)."""
-    import torch
-    from torch.nn import functional
-
-    return functional.binary_cross_entropy_with_logits(
-        real_logits, torch.ones_like(real_logits)
-    ) + functional.binary_cross_entropy_with_logits(fake_logits, torch.zeros_like(fake_logits))
-
-
-def gan_generator_loss(fake_logits: torch.Tensor) -> torch.Tensor:
-    """BCE(D(enc(x)), 1): the encoder tries to make its codes look like prior samples."""
-    import torch
-    from torch.nn import functional
-
-    return functional.binary_cross_entropy_with_logits(fake_logits, torch.ones_like(fake_logits))
-
-
-def gradient_penalty(
-    critic: torch.nn.Module, real: torch.Tensor, fake: torch.Tensor, generator: torch.Generator
-) -> torch.Tensor:
-    """E[(‖∇_ẑ D(ẑ)‖₂ − 1)²] at ẑ = ε·real + (1 − ε)·fake, ε ~ U(0, 1) per row."""
-    import torch
-
-    epsilon = torch.rand(real.shape[0], 1, generator=generator)
-    mixed = (epsilon * real + (1 - epsilon) * fake).requires_grad_(True)
-    (grad,) = torch.autograd.grad(critic(mixed).sum(), mixed, create_graph=True)
-    return ((grad.norm(2, dim=1) - 1) ** 2).mean()
-
-
 # --------------------------------------------------------------------------------- the model
+
+
+Scoring = Literal["numpy", "torch"]
+"""How a fitted AAE scores rows (:mod:`~hoflon_cli.learn.aae_scoring`): NumPy float32 (no
+torch; equal to the networks to float32 rounding) or torch's kernels called directly (equal to
+the networks' modules bit for bit)."""
 
 
 class AdversarialAutoencoder:
     """Adversarial autoencoder with the scikit-learn estimator contract.
+
+    Scoring (:meth:`encode`, :meth:`reconstruct`, :meth:`reconstruction_error`) runs one of the
+    lean passes of :mod:`~hoflon_cli.learn.aae_scoring`, never the modules: by default the
+    modules' own kernels called directly (``scoring="torch"``: their outputs bit for bit), or
+    NumPy float32 (``scoring="numpy"``: no torch; equal to float32 rounding). The torch
+    networks are needed to train, to save and to score with torch; a model loaded with
+    ``scoring="numpy"`` from a directory with ``weights.npz`` reads ``model.pt`` (and imports
+    torch) only if they are asked for.
 
     Args:
         features: Feature names in column order (the plant's AAE features).
         plant_id: Plant id the model belongs to.
         config: Architecture variant and training settings.
         random_state: Seed of the local torch generator (weights, shuffling, prior samples).
+        scoring: "numpy" or "torch" (:data:`Scoring`).
     """
 
     kind = "aae"
@@ -290,11 +263,18 @@ class AdversarialAutoencoder:
         plant_id: str = "",
         config: AAEConfig | None = None,
         random_state: int = 0,
+        scoring: Scoring = "torch",
     ) -> None:
+        if scoring not in ("numpy", "torch"):
+            raise ValueError(f"scoring must be 'numpy' or 'torch', got {scoring!r}")
         self.features = tuple(features)
         self.plant_id = plant_id
         self.config = config if config is not None else AAEConfig()
         self.random_state = random_state
+        self.scoring = scoring
+        self._networks: torch.nn.ModuleDict | None = None
+        self._torch_pass: TorchPass | None = None
+        self._weights_file: Path | None = None
 
     # ------------------------------------------------------------------------------ training
 
@@ -304,6 +284,7 @@ class AdversarialAutoencoder:
         *,
         validation: Any = None,
         progress: Progress | None = None,
+        loop: Loop = "lean",
     ) -> AdversarialAutoencoder:
         """Fit the scaler and the three networks.
 
@@ -313,6 +294,8 @@ class AdversarialAutoencoder:
                 the scaler is fitted on ``X`` and ``validation`` together.
             progress: ``progress(epoch, recon_loss=, adv_loss=, disc_loss=[, val_loss=])``
                 after every epoch (epoch is 1-based; losses are means over the epoch's batches).
+            loop: The training loop, "lean" or the "modules" reference: the same weights
+                (:mod:`~hoflon_cli.learn.aae_train`).
         """
         import torch
 
@@ -323,163 +306,114 @@ class AdversarialAutoencoder:
             train if val is None else np.vstack([train, val])
         )
         self.architecture_ = architecture(cfg.variant, len(self.features), cfg.latent_dim)
-        with _deterministic_cpu(cfg.n_threads):
+        with deterministic_cpu(cfg.n_threads):
             generator = torch.Generator().manual_seed(int(self.random_state))
             networks = _build_networks(self.architecture_)
-            _initialise(networks, generator)
-            self.history_ = self._train(networks, train, val, generator, progress)
+            initialise(networks, generator)
+            self.history_ = train_networks(
+                networks,
+                self._scaled_tensor(train),
+                None if val is None else self._scaled_tensor(val),
+                generator,
+                cfg,
+                self.architecture_["adversary"],
+                progress,
+                loop,
+            )
         networks.eval()
-        self.networks_ = networks
+        self._networks, self._weights_file = networks, None
+        self.lean_ = self._lean_pass(scoring_arrays(networks.state_dict()), "the networks")
         self.n_features_in_ = len(self.features)
+        # the statistics and metrics of training come from torch, as they always have (NumPy
+        # agrees to float32 rounding), so the artifacts stay what they were
+        reference = self.with_scoring("torch")
         self.phi_stats_ = {
-            space: _phi_stats(self.reconstruction_error(train, space))
+            space: _phi_stats(reference.reconstruction_error(train, space))
             for space in ("scaled", "raw")
         }
         return self
 
-    def _train(
-        self,
-        networks: torch.nn.ModuleDict,
-        train: np.ndarray,
-        val: np.ndarray | None,
-        generator: torch.Generator,
-        progress: Progress | None,
-    ) -> dict[str, Any]:
+    def _scaled_tensor(self, rows: np.ndarray) -> torch.Tensor:
         import torch
-        from torch.nn import functional
 
-        cfg = self.config
-        wgan = self.architecture_["adversary"] == "wgan-gp"
-        batch_norm = self.architecture_["encoder"]["batch_norm"]
-        encoder, decoder, critic = (
-            networks["encoder"],
-            networks["decoder"],
-            networks["discriminator"],
+        return torch.as_tensor(self.scaler_.transform(rows), dtype=torch.float32)
+
+    def _lean_pass(self, arrays: dict[str, np.ndarray], source: str) -> ManifoldPass:
+        return ManifoldPass(
+            self.architecture_, arrays, self.scaler_.scale_, self.scaler_.min_, source
         )
-        betas = (cfg.adam_beta1, cfg.adam_beta2)
-        # the fused CPU kernel is ~1.5x faster than the per-tensor loop and still deterministic
-        opt_ae = torch.optim.Adam(
-            [*encoder.parameters(), *decoder.parameters()],
-            lr=cfg.learning_rate,
-            betas=betas,
-            fused=True,
-        )
-        opt_disc = torch.optim.Adam(
-            critic.parameters(), lr=cfg.disc_learning_rate, betas=betas, fused=True
-        )
-        data = torch.as_tensor(self.scaler_.transform(train), dtype=torch.float32)
-        val_data = (
-            torch.as_tensor(self.scaler_.transform(val), dtype=torch.float32)
-            if val is not None
-            else None
-        )
-        early_stopping = cfg.patience > 0 and val_data is not None
-        history: dict[str, Any] = {"recon_loss": [], "adv_loss": [], "disc_loss": []}
-        if early_stopping:
-            history["val_loss"] = []
-        best: tuple[float, int, dict[str, Any] | None] = (float("inf"), 0, None)
-        n_rows = data.shape[0]
-        for epoch in range(1, cfg.epochs + 1):
-            networks.train()
-            order = torch.randperm(n_rows, generator=generator)
-            sums = np.zeros(3)
-            n_batches = 0
-            for start in range(0, n_rows, cfg.batch_size):
-                index = order[start : start + cfg.batch_size]
-                if batch_norm and len(index) < 2:  # batch-norm cannot train on one row
-                    continue
-                x = data[index]
-                # (1) reconstruction step on encoder + decoder
-                opt_ae.zero_grad()
-                recon = functional.mse_loss(decoder(encoder(x)), x)
-                recon.backward()
-                opt_ae.step()
-                # (2) discriminator step: prior samples are real, detached codes fake
-                opt_disc.zero_grad()
-                with torch.no_grad():
-                    fake = encoder(x)
-                real = torch.randn(len(index), cfg.latent_dim, generator=generator)
-                if wgan:
-                    disc = (
-                        critic(fake).mean()
-                        - critic(real).mean()
-                        + cfg.gradient_penalty * gradient_penalty(critic, real, fake, generator)
-                    )
-                else:
-                    disc = gan_discriminator_loss(critic(real), critic(fake))
-                disc.backward()
-                opt_disc.step()
-                # (3) generator step on the encoder (the decoder gets no gradient here)
-                opt_ae.zero_grad()
-                critic.requires_grad_(False)  # no discriminator gradients in this step
-                scores = critic(encoder(x))
-                adv = -scores.mean() if wgan else gan_generator_loss(scores)
-                adv.backward()
-                critic.requires_grad_(True)
-                opt_ae.step()
-                sums += (recon.item(), adv.item(), disc.item())
-                n_batches += 1
-            means = sums / max(n_batches, 1)
-            fields = {"recon_loss": means[0], "adv_loss": means[1], "disc_loss": means[2]}
-            for key, value in fields.items():
-                history[key].append(float(value))
-            if early_stopping and val_data is not None:
-                networks.eval()
-                with torch.inference_mode():
-                    val_loss = float(
-                        functional.mse_loss(decoder(encoder(val_data)), val_data).item()
-                    )
-                history["val_loss"].append(val_loss)
-                fields["val_loss"] = val_loss
-                if val_loss < best[0]:
-                    best = (val_loss, epoch, copy.deepcopy(networks.state_dict()))
-            if progress is not None:
-                progress(epoch, **{k: float(v) for k, v in fields.items()})
-            if early_stopping and epoch - best[1] >= cfg.patience:
-                break
-        history["epochs_run"] = len(history["recon_loss"])
-        if early_stopping and best[2] is not None:
-            networks.load_state_dict(best[2])
-            history["best_epoch"] = best[1]
-        return history
+
+    @property
+    def networks_(self) -> torch.nn.ModuleDict:
+        """The torch networks (encoder, decoder, discriminator) in eval mode.
+
+        After a load from ``weights.npz`` they are read from ``model.pt`` on first use.
+
+        Raises:
+            ArtifactError: ``model.pt`` is missing or does not match the architecture.
+        """
+        if self._networks is None:
+            if self._weights_file is None:
+                raise AttributeError("networks_")  # not fitted (hasattr() is False)
+            self._networks = _read_networks(self._weights_file, self.architecture_)
+        return self._networks
+
+    def with_scoring(self, scoring: Scoring) -> AdversarialAutoencoder:
+        """The same fitted model scoring with ``scoring`` (a shallow copy; networks shared)."""
+        if scoring not in ("numpy", "torch"):
+            raise ValueError(f"scoring must be 'numpy' or 'torch', got {scoring!r}")
+        if scoring == "torch" and self._torch_pass is None:
+            self._torch_pass = TorchPass(self.networks_)  # read model.pt now, and once
+        twin = copy.copy(self)
+        twin.scoring = scoring
+        return twin
+
+    def __getstate__(self) -> dict[str, Any]:
+        # the torch pass is rebuilt where needed; a numpy-scoring model that can re-read its
+        # networks travels without them (and without torch)
+        state = dict(self.__dict__)
+        state["_torch_pass"] = None
+        if self.scoring == "numpy" and self._weights_file is not None:
+            state["_networks"] = None
+        return state
 
     # ----------------------------------------------------------------------------- inference
 
     def _check_fitted(self) -> None:
-        if not hasattr(self, "networks_"):
+        if not hasattr(self, "lean_"):
             raise RuntimeError("AdversarialAutoencoder is not fitted; call fit() or load()")
 
-    def _scaled_reconstruction(self, X: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(raw X, scaled X, scaled reconstruction), without autograd."""
-        import torch
+    def _scorer(self) -> ManifoldPass | TorchPass:
+        if self.scoring == "numpy":
+            return self.lean_
+        if self._torch_pass is None:
+            self._torch_pass = TorchPass(self.networks_)
+        return self._torch_pass
 
+    def _scaled_reconstruction(self, X: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(raw X, scaled X, scaled reconstruction), float64, without autograd."""
         self._check_fitted()
         raw = as_matrix(X, self.features)
-        scaled = self.scaler_.transform(raw)
-        with torch.inference_mode():
-            inputs = torch.from_numpy(scaled.astype(np.float32))
-            outputs = self.networks_["decoder"](self.networks_["encoder"](inputs))
-        return raw, scaled, outputs.numpy().astype(np.float64)
+        scaled = self.lean_.scale_rows(raw)
+        return raw, scaled, self._scorer().reconstruct(scaled)
 
     def encode(self, X: Any) -> np.ndarray:
         """Latent codes (n, latent_dim) of raw-unit rows."""
-        import torch
-
         self._check_fitted()
-        scaled = self.scaler_.transform(as_matrix(X, self.features))
-        with torch.inference_mode():
-            codes = self.networks_["encoder"](torch.from_numpy(scaled.astype(np.float32)))
-        return codes.numpy().astype(np.float64)
+        return self._scorer().encode(self.lean_.scale_rows(as_matrix(X, self.features)))
 
     def reconstruct(self, X: Any) -> np.ndarray:
         """Reconstructions of raw-unit rows, in raw units."""
         _, _, recon = self._scaled_reconstruction(X)
-        return self.scaler_.inverse_transform(recon)
+        return self.lean_.unscale_rows(recon)
 
     predict = reconstruct
 
     def reconstruction_error(self, X: Any, space: Space | None = None) -> np.ndarray:
         """φ_lat per row: mean over features of the squared reconstruction error.
+
+        With ``scoring="numpy"`` a row's value does not depend on the other rows of the call;
+        torch's kernels for one to three rows round differently from larger batches.
 
         Args:
             X: Rows in raw dataset units (DataFrame, or array (n, n_features) in feature order).
@@ -490,17 +424,17 @@ class AdversarialAutoencoder:
             float64 array (n,).
         """
         space = space if space is not None else self.config.phi_space
+        if space not in ("scaled", "raw"):
+            raise ValueError(f"space must be 'scaled' or 'raw', got {space!r}")
         raw, scaled, recon = self._scaled_reconstruction(X)
         if space == "scaled":
             return np.mean((recon - scaled) ** 2, axis=1)
-        if space == "raw":
-            return np.mean((self.scaler_.inverse_transform(recon) - raw) ** 2, axis=1)
-        raise ValueError(f"space must be 'scaled' or 'raw', got {space!r}")
+        return np.mean((self.lean_.unscale_rows(recon) - raw) ** 2, axis=1)
 
     # ------------------------------------------------------------------------------- storage
 
     def save(self, directory: Path | str) -> list[Path]:
-        """Write ``model.pt`` (state_dict), ``scaler.json`` and ``model.json``."""
+        """Write ``model.pt`` (state_dict), ``weights.npz``, ``scaler.json`` and ``model.json``."""
         import json
 
         import torch
@@ -511,6 +445,9 @@ class AdversarialAutoencoder:
         weights = directory / "model.pt"
         with saving(weights, RuntimeError):  # torch reports a refused write as RuntimeError
             torch.save(self.networks_.state_dict(), weights)
+        lean = directory / WEIGHTS_FILE
+        with saving(lean):
+            write_weights(lean, self.lean_.arrays)
         scaler = directory / "scaler.json"
         scaler.write_text(
             json.dumps(scaler_to_dict(self.scaler_), indent=2) + "\n", encoding="utf-8"
@@ -526,20 +463,27 @@ class AdversarialAutoencoder:
             "history": self.history_,
             "versions": library_versions(torch=True),
         }
-        return [weights, scaler, write_model_json(directory, meta)]
+        return [weights, lean, scaler, write_model_json(directory, meta)]
 
     @classmethod
     def load(
-        cls, directory: Path | str, *, plant: Any = None, features: Sequence[str] | None = None
+        cls,
+        directory: Path | str,
+        *,
+        plant: Any = None,
+        features: Sequence[str] | None = None,
+        scoring: Scoring = "torch",
     ) -> AdversarialAutoencoder:
-        """Load a saved AAE (weights with ``weights_only=True``), refusing another plant/features.
+        """Load a saved AAE, refusing another plant or other features.
+
+        ``scoring="torch"`` reads ``model.pt`` (with ``weights_only=True``) now. With
+        ``scoring="numpy"`` and a ``weights.npz`` (read without pickles) torch is not imported;
+        an older artifact without that file has its scoring weights taken from ``model.pt``.
 
         Raises:
             ArtifactError: Missing/corrupt files, another plant, other features.
         """
         import json
-
-        import torch
 
         directory = Path(directory)
         meta = read_model_json(directory, cls.kind)
@@ -549,33 +493,51 @@ class AdversarialAutoencoder:
             meta["plant"],
             config_from_dict(AAEConfig, meta["config"], f"{directory}/model.json"),
             meta["random_state"],
+            scoring,
         )
-        weights = directory / "model.pt"
-        try:
-            state = torch.load(weights, map_location="cpu", weights_only=True)
-        except FileNotFoundError:
-            raise ArtifactError(f"'{weights}' is missing") from None
-        except (OSError, RuntimeError, EOFError, pickle.UnpicklingError):
-            raise ArtifactError(f"'{weights}' is not a readable torch state_dict") from None
         try:
             scaler = scaler_from_dict(json.loads((directory / "scaler.json").read_text("utf-8")))
         except (OSError, ValueError, KeyError, TypeError, ArtifactError):
             raise ArtifactError(f"'{directory / 'scaler.json'}' is missing or invalid") from None
-        networks = _build_networks(meta["architecture"])
-        try:
-            networks.load_state_dict(state, strict=True)
-        except (RuntimeError, TypeError, AttributeError):
-            raise ArtifactError(
-                f"'{weights}' does not match the architecture in model.json"
-            ) from None
-        networks.eval()
         model.architecture_ = meta["architecture"]
         model.scaler_ = scaler
-        model.networks_ = networks
+        model._weights_file = directory / "model.pt"
+        if scoring == "torch":
+            model._torch_pass = TorchPass(model.networks_)  # read and check model.pt now
+        lean = directory / WEIGHTS_FILE
+        if lean.exists():
+            arrays, source = read_weights(lean), f"'{lean}'"
+        else:  # an artifact from before weights.npz: the scoring weights are in model.pt
+            arrays = scoring_arrays(model.networks_.state_dict())
+            source = f"'{model._weights_file}'"
+        model.lean_ = model._lean_pass(arrays, source)
         model.history_ = meta.get("history", {})
         model.phi_stats_ = meta["phi_stats"]
         model.n_features_in_ = len(model.features)
         return model
+
+
+def _read_networks(weights: Path, arch: dict[str, Any]) -> torch.nn.ModuleDict:
+    """The networks of ``arch`` with the state_dict of ``weights`` (``weights_only=True``), in eval mode.
+
+    Raises:
+        ArtifactError: The file is missing, unreadable, or does not match the architecture.
+    """
+    import torch
+
+    try:
+        state = torch.load(weights, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise ArtifactError(f"'{weights}' is missing") from None
+    except (OSError, RuntimeError, EOFError, pickle.UnpicklingError):
+        raise ArtifactError(f"'{weights}' is not a readable torch state_dict") from None
+    networks = _build_networks(arch)
+    try:
+        networks.load_state_dict(state, strict=True)
+    except (RuntimeError, TypeError, AttributeError):
+        raise ArtifactError(f"'{weights}' does not match the architecture in model.json") from None
+    networks.eval()
+    return networks
 
 
 def _phi_stats(values: np.ndarray) -> dict[str, float]:
@@ -595,6 +557,7 @@ def train_aae(
     seed: int = 0,
     *,
     progress: Progress | None = None,
+    loop: Loop = "lean",
 ) -> tuple[AdversarialAutoencoder, dict[str, Any]]:
     """Fit the AAE on all but the last runs; report the test MSE on the held-out runs.
 
@@ -604,6 +567,7 @@ def train_aae(
         config: AAE settings.
         seed: Seed of the local torch generator.
         progress: Per-epoch callback (see :meth:`AdversarialAutoencoder.fit`).
+        loop: The training loop, "lean" or the "modules" reference (the same weights).
 
     Returns:
         (fitted model, metrics). Metrics: ``test_mse`` (scaled space, the paper's figure),
@@ -630,14 +594,16 @@ def train_aae(
         X[fit_mask],
         validation=X[val_mask] if val_mask is not None else None,
         progress=progress,
+        loop=loop,
     )
     seconds = time.perf_counter() - started
     history = model.history_
+    phi = model.with_scoring("torch").reconstruction_error  # as in fit(): the reference pass
     metrics: dict[str, Any] = {
-        "test_mse": float(model.reconstruction_error(X[split.test], "scaled").mean()),
-        "test_mse_raw": float(model.reconstruction_error(X[split.test], "raw").mean()),
-        "train_mse": float(model.reconstruction_error(X[split.train], "scaled").mean()),
-        "train_mse_raw": float(model.reconstruction_error(X[split.train], "raw").mean()),
+        "test_mse": float(phi(X[split.test], "scaled").mean()),
+        "test_mse_raw": float(phi(X[split.test], "raw").mean()),
+        "train_mse": float(phi(X[split.train], "scaled").mean()),
+        "train_mse_raw": float(phi(X[split.train], "raw").mean()),
         "epochs_run": history["epochs_run"],
         "final_recon_loss": history["recon_loss"][-1] if history["recon_loss"] else None,
         "final_adv_loss": history["adv_loss"][-1] if history["adv_loss"] else None,

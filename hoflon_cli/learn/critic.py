@@ -47,6 +47,7 @@ __all__ = [
     "QCritic",
     "train_critic",
     "fit_booster",
+    "fit_booster_predicting",
     "booster_predict",
     "set_threads",
     "return_stats",
@@ -77,9 +78,13 @@ class BoosterConfig:
     """L2 regularisation on leaf weights."""
     min_child_weight: float = 1.0
     """Minimum summed hessian (weight) in a leaf."""
+    max_bin: int = 256
+    """Histogram bins per feature (XGBoost's default). Split finding costs in proportion to it,
+    so fewer bins train faster, with coarser split thresholds (a different model)."""
 
     def __post_init__(self) -> None:
         check_booster(self)
+        require(self.max_bin >= 2, "max_bin", self.max_bin, ">= 2")
 
 
 @dataclass(frozen=True)
@@ -169,7 +174,44 @@ def fit_booster(
     n_jobs: int = 0,
     progress: Progress | None = None,
 ) -> xgboost.Booster:
-    """Fit one squared-error XGBoost booster (optionally weighted). Deterministic for a seed."""
+    """Fit one squared-error XGBoost booster (optionally weighted). Deterministic for a seed.
+
+    The model does not depend on ``n_jobs`` (XGBoost's hist builder gives the same trees on any
+    number of threads; ``benchmarks/bench_train.py`` compares the saved bytes).
+    """
+    return _train(X, y, config, seed, weights, tree_method, n_jobs, progress)[0]
+
+
+def fit_booster_predicting(
+    X: np.ndarray,
+    y: np.ndarray,
+    config: BoosterConfig,
+    *,
+    seed: int,
+    weights: np.ndarray | None = None,
+    tree_method: str = "hist",
+    n_jobs: int = 0,
+) -> tuple[xgboost.Booster, np.ndarray]:
+    """:func:`fit_booster`, and its predictions on the training rows ``X`` as float64.
+
+    The predictions come from XGBoost's training cache (the sum of each tree's leaf values,
+    kept up to date while boosting), which equals :func:`booster_predict` on ``X`` bit for bit
+    without walking the trees again.
+    """
+    booster, dtrain = _train(X, y, config, seed, weights, tree_method, n_jobs, None)
+    return booster, np.asarray(booster.predict(dtrain), dtype=np.float64)
+
+
+def _train(
+    X: np.ndarray,
+    y: np.ndarray,
+    config: BoosterConfig,
+    seed: int,
+    weights: np.ndarray | None,
+    tree_method: str,
+    n_jobs: int,
+    progress: Progress | None,
+) -> tuple[xgboost.Booster, xgboost.DMatrix]:
     import xgboost
 
     params = {
@@ -181,6 +223,7 @@ def fit_booster(
         "colsample_bytree": config.colsample_bytree,
         "lambda": config.reg_lambda,
         "min_child_weight": config.min_child_weight,
+        "max_bin": config.max_bin,
         "seed": int(seed),
         "nthread": int(n_jobs) if n_jobs > 0 else 0,
         "verbosity": 0,
@@ -196,9 +239,10 @@ def fit_booster(
                 return False  # never stop training early
 
         callbacks = [_Report()]
-    return xgboost.train(
+    booster = xgboost.train(
         params, dtrain, num_boost_round=config.n_estimators, callbacks=callbacks, verbose_eval=False
     )
+    return booster, dtrain
 
 
 def set_threads(booster: xgboost.Booster, n_jobs: int) -> None:

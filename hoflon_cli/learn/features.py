@@ -10,6 +10,7 @@ import errno
 import json
 import math
 import platform
+import sys
 import warnings
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -211,22 +212,31 @@ def scaler_from_dict(data: dict[str, Any]) -> Any:
 
 
 def library_versions(*, torch: bool = False) -> dict[str, str]:
-    """Versions of the libraries that wrote a model (recorded in its ``model.json``)."""
-    import xgboost
+    """Versions of the libraries that wrote a model (recorded in its ``model.json``).
 
+    A library not imported yet is not imported for this (a controller scoring with the lean
+    AAE pass never loads torch): its installed distribution's version is read instead.
+    """
     import hoflon_cli
 
     versions = {
         "hoflon": hoflon_cli.__version__,
         "python": platform.python_version(),
         "numpy": np.__version__,
-        "xgboost": xgboost.__version__,
+        "xgboost": _version("xgboost"),
     }
     if torch:
-        import torch as torch_module
-
-        versions["torch"] = torch_module.__version__
+        versions["torch"] = _version("torch")
     return versions
+
+
+def _version(name: str) -> str:
+    module = sys.modules.get(name)
+    if module is not None:
+        return str(module.__version__)
+    from importlib.metadata import version
+
+    return version(name)
 
 
 @contextmanager

@@ -35,6 +35,7 @@ from hoflon_cli.learn.critic import (
     booster_predict,
     check_holdout,
     fit_booster,
+    fit_booster_predicting,
     set_threads,
 )
 from hoflon_cli.learn.features import (
@@ -224,6 +225,7 @@ class IQLPolicyModel:
         run_ids: np.ndarray,
         *,
         progress: Progress | None = None,
+        training_predictions: Literal["cache", "trees"] = "cache",
     ) -> IQLPolicyModel:
         """Fit V_τ, Q̂ and the policy on transitions grouped by run in step order.
 
@@ -233,7 +235,14 @@ class IQLPolicyModel:
             rewards: (n,) rewards.
             run_ids: (n,) run id of each row (V = 0 after each run's last row).
             progress: ``progress(stage, stage_name=...)`` after each booster fit.
+            training_predictions: Where V_τ's and Q̂'s predictions on the training rows come
+                from: XGBoost's training cache ("cache") or a new walk of the trees ("trees",
+                the former path); the same values bit for bit, hence the same model.
         """
+        if training_predictions not in ("cache", "trees"):
+            raise ValueError(
+                f"training_predictions must be 'cache' or 'trees', got {training_predictions!r}"
+            )
         cfg = self.config
         S = as_matrix(states, self.state_features)
         A = as_matrix(actions, self.actions)
@@ -246,6 +255,20 @@ class IQLPolicyModel:
             if progress is not None:
                 progress(stage, stage_name=name)
 
+        def fit_predicting(
+            X: np.ndarray, y: np.ndarray, config: Any, weights: np.ndarray | None = None
+        ) -> tuple[Any, np.ndarray]:
+            options = {
+                "seed": self._seed(stage),
+                "weights": weights,
+                "tree_method": cfg.tree_method,
+                "n_jobs": cfg.n_jobs,
+            }
+            if training_predictions == "cache":
+                return fit_booster_predicting(X, y, config, **options)
+            booster = fit_booster(X, y, config, **options)
+            return booster, booster_predict(booster, X)
+
         def fit_v(
             q_values: np.ndarray, v_pred: np.ndarray | None, label: str
         ) -> tuple[Any, np.ndarray]:
@@ -254,16 +277,7 @@ class IQLPolicyModel:
             for round_index in range(cfg.n_irls):
                 weights = None if v_pred is None else expectile_weights(q_values - v_pred, cfg.tau)
                 stage += 1
-                booster = fit_booster(
-                    S,
-                    q_values,
-                    cfg.v,
-                    seed=self._seed(stage),
-                    weights=weights,
-                    tree_method=cfg.tree_method,
-                    n_jobs=cfg.n_jobs,
-                )
-                v_pred = booster_predict(booster, S)
+                booster, v_pred = fit_predicting(S, q_values, cfg.v, weights)
                 report(f"{label} irls {round_index + 1}")
             assert v_pred is not None  # IQLConfig guarantees n_irls >= 1
             return booster, v_pred
@@ -277,15 +291,7 @@ class IQLPolicyModel:
             _, v_pred = fit_v(q_values, v_pred, f"V pass {outer}")
             targets = rewards + cfg.gamma * next_in_run(v_pred, run_ids, fill=0.0)
             stage += 1
-            q_booster = fit_booster(
-                SA,
-                targets,
-                cfg.q,
-                seed=self._seed(stage),
-                tree_method=cfg.tree_method,
-                n_jobs=cfg.n_jobs,
-            )
-            q_values = booster_predict(q_booster, SA)
+            q_booster, q_values = fit_predicting(SA, targets, cfg.q)
             report(f"Q pass {outer}")
         v_booster, v_pred = fit_v(q_values, v_pred, "V final")
 
@@ -469,6 +475,7 @@ def train_iql(
     seed: int = 0,
     *,
     progress: Progress | None = None,
+    training_predictions: Literal["cache", "trees"] = "cache",
 ) -> tuple[IQLPolicyModel, dict[str, Any]]:
     """Fit IQL on all but the last runs; report policy R² per action on the held-out runs.
 
@@ -480,6 +487,7 @@ def train_iql(
         seed: Root seed of the boosters.
         progress: ``progress(stage, stage_name=...)`` after each of
             :func:`iql_stage_count` booster fits.
+        training_predictions: See :meth:`IQLPolicyModel.fit` (the same model either way).
 
     Returns:
         (fitted model, metrics). Metrics: ``policy_r2_holdout`` {action: R²},
@@ -512,6 +520,7 @@ def train_iql(
         rewards[split.train],
         run_ids[split.train],
         progress=progress,
+        training_predictions=training_predictions,
     )
     seconds = time.perf_counter() - started
     test_actions = model.predict_actions(S[split.test])

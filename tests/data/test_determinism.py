@@ -116,7 +116,7 @@ def _slot(store: Path, kind: str) -> Path:
     [
         ("critic", ["model.ubj"]),
         ("iql", ["q.ubj", "v.ubj", "policy_u_I.ubj", "policy_u_Tc.ubj"]),
-        ("aae", ["scaler.json"]),
+        ("aae", ["scaler.json", "weights.npz"]),
     ],
 )
 def test_model_files_are_byte_identical(twin_stores, kind: str, files: list[str]) -> None:

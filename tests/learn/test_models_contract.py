@@ -123,7 +123,7 @@ def frames(fake_frame: Any) -> dict[str, pd.DataFrame]:
 CASES = [(model, plant) for model in ADAPTERS for plant in ("poly", "paper")]
 
 
-WEIGHTS = {"critic": "model.ubj", "aae": "model.pt", "iql": "q.ubj"}
+WEIGHTS = {"critic": "model.ubj", "aae": "weights.npz", "iql": "q.ubj"}
 """The first weights file each kind of model writes (damaged by the tests below)."""
 
 
