@@ -111,8 +111,8 @@ _REFUSALS = {
     "BadCertificateUntrusted": "it does not trust the client certificate",
     "BadCertificateInvalid": "it finds the client certificate invalid",
     "BadIdentityTokenInvalid": "it wants a user name and password (--user, --password)",
-    "BadIdentityTokenRejected": "it rejected the user name or password",
-    "BadUserAccessDenied": "it rejected the user name or password",
+    "BadIdentityTokenRejected": "it rejected the user name or password (--user, --password)",
+    "BadUserAccessDenied": "it rejected the user name or password (--user, --password)",
 }
 
 
@@ -155,6 +155,14 @@ async def connect(endpoint: str, security: ClientSecurity, *, timeout: float = 4
         raise LiveError(f"the server at {endpoint} refused the connection: {why}") from None
     except (OSError, asyncio.TimeoutError, TimeoutError) as err:
         raise LiveError(f"cannot reach {endpoint}: {one_line(err)}") from None
+    except ua.UaError as err:
+        if "No matching endpoints" in str(err):  # asyncua checks the offer before it asks
+            want = "no security" if security.insecure else "Basic256Sha256 with Sign & Encrypt"
+            raise LiveError(
+                f"the server at {endpoint} refused the connection: it offers no endpoint with "
+                f"{want}"
+            ) from None
+        raise LiveError(f"cannot connect to {endpoint}: {one_line(err)}") from None
     except (ValueError, TypeError) as err:  # a certificate or key file that does not parse
         raise LiveError(f"cannot use the certificate or key: {one_line(err)}") from None
     except Exception as err:  # noqa: BLE001 - asyncua raises plain errors on refused handshakes

@@ -135,6 +135,8 @@ class LiveService:
         self._written: np.ndarray | None = None
         self._write_fault: str | None = None
         self._tick = 0.0
+        self._repeat = False
+        self._served_trigger: Any = None
 
     # ------------------------------------------------------------------------------- public
 
@@ -307,13 +309,14 @@ class LiveService:
                 now = ref.timestamp() if ref is not None else time.time()
                 age[j] = (now - r.source_time.timestamp()) / self.period
             same = r.good and value == self._last[j]  # a Bad tag's held value is not frozen
-            self._same[j] = self._same[j] + 1 if same else 0
+            if not self._repeat:  # the same sample served again (after a lost write) is no news
+                self._same[j] = self._same[j] + 1 if same else 0
             self._last[j] = value
+            if age[j] > self.supervisor.config.stale_samples:
+                problems.append(f"{tag.signal}: source timestamp {age[j]:g} samples old")
             if tags.frozen_after and self._same[j] >= tags.frozen_after:
                 age[j] = math.inf
                 problems.append(f"{tag.signal} unchanged for {self._same[j]} samples")
-            elif age[j] > self.supervisor.config.stale_samples:
-                problems.append(f"{tag.signal}: source timestamp {age[j]:g} samples old")
             if not math.isfinite(value):
                 problems.append(f"{tag.signal} is not a number")
             elif not tag.low <= value <= tag.high:
@@ -328,11 +331,13 @@ class LiveService:
             return not timed_out
         if r.good and r.value != self._beat_seen:
             self._beat_seen, self._beat_same, self._beat_wall = r.value, 0, time.monotonic()
-        elif self.served > 0:
+        elif self.served > 0 and not self._repeat:
             self._beat_same += 1
         limit = self.tags.heartbeat_timeout
+        if self.tags.trigger_kind != "clock":  # the plant's trigger paces the samples
+            return not timed_out and self._beat_same <= limit
         wall = (time.monotonic() - self._beat_wall) / self.period
-        return not timed_out and self._beat_same <= limit and wall <= limit
+        return self._beat_same <= limit and wall <= limit
 
     async def _serve(self, readings: list[Reading], start: float, missed: int,
                      timed_out: bool) -> None:  # fmt: skip
@@ -341,6 +346,7 @@ class LiveService:
 
         spec, sup, read_done = self.spec, self.supervisor, time.perf_counter()
         trigger = self._trigger_of(readings)
+        self._repeat = trigger is not None and trigger == self._served_trigger
         phys, bad, age, problems = self._measure(readings, trigger)
         self._trigger = trigger if trigger is not None else self._trigger
         scaled = np.array([s.to_scaled(v) for s, v in zip(spec.observations, phys, strict=True)])
@@ -384,12 +390,21 @@ class LiveService:
         record.update(trigger=_plain(trigger), missed=missed, late=bool(elapsed >
                       sup.config.decision_budget_s), heartbeat_ok=beat_ok, enabled=enabled,
                       detail="; ".join(details))  # fmt: skip
-        write_error = await self._write(verdict, decision, trigger)
+        try:
+            write_error = await self._write(verdict, decision, trigger)
+        except WireError as err:
+            # the decision may not have reached the plant: log it as such, and serve the
+            # plant's sample again once reconnected (a plant stepping on writes waits for one)
+            record.update(written=False, write_error=f"connection lost: {err}")
+            self._trigger = None
+            self.sink(record)
+            raise
         done = time.perf_counter()
         record.update(write_error=write_error, read_ms=1e3 * (read_done - start),
                       decide_ms=1e3 * decide_s, supervise_ms=1e3 * (supervised - decided - decide_s),
                       write_ms=1e3 * (done - supervised), sample_ms=1e3 * (done - start))  # fmt: skip
         self.served += 1
+        self._served_trigger = trigger
         self.sink(record)
 
     def _applied(self, in_place: np.ndarray) -> np.ndarray:

@@ -109,11 +109,8 @@ class VirtualPlant:
         from hoflon_cli.config import load_config
         from hoflon_cli.control.config import ControlConfig
         from hoflon_cli.control.decision import initial_action
-        from hoflon_cli.evaluate.closed_loop import episode_seeds
 
         self.plant, self.tags, self.spec = plant, tags, plant.spec
-        self.simulator = plant.make_simulator(n_steps=n_steps)
-        self.n_steps = self.simulator.n_steps
         if clock is not None and not clock > 0:
             raise LiveError(f"--clock must be positive, got {clock}")
         if clock is None and "heartbeat" not in tags.status:
@@ -126,18 +123,9 @@ class VirtualPlant:
         self.security = security or ServerSecurity(insecure=True)
         self.security.check()
         self.port, self.network = int(port), network
-        self.faults: list[Fault] = list(faults)
-        ep = episode_seeds(seed, episode + 1, purpose)[episode]
-        self.batch = self.simulator.batch([np.random.default_rng(ep)])
         control = load_config(ControlConfig, plant, "control")
-        self.in_place = np.asarray(initial_action(self.spec, control), float)  # scaled MVs
-        self.k = 0
-        self.observations: list[np.ndarray] = []
-        self.actions: list[np.ndarray] = []
-        self.rewards: list[float] = []
-        self.writes: list[tuple[int, str, float]] = []
-        """Every MV write: (step, signal, physical value)."""
-        self.violations: list[str] = []
+        self.initial = np.asarray(initial_action(self.spec, control), float)  # scaled MVs
+        self._episode(seed, episode, purpose, n_steps, faults)
         self.done = asyncio.Event()
         self._written = asyncio.Event()
         self._beat = 0
@@ -147,6 +135,57 @@ class VirtualPlant:
         self.relay: Any = None
         self.endpoint = ""
         self._tasks: set[asyncio.Task[Any]] = set()
+
+    def _episode(self, seed: int, episode: int, purpose: str, n_steps: int | None,
+                 faults: Sequence[Fault]) -> None:  # fmt: skip
+        """Set up episode ``episode`` of ``seed`` (not yet drawn: :meth:`_begin` does)."""
+        from hoflon_cli.evaluate.closed_loop import episode_seeds
+
+        if episode < 0:
+            raise LiveError(f"--episode must be >= 0, got {episode}")
+        self.simulator = self.plant.make_simulator(n_steps=n_steps)
+        self.n_steps = self.simulator.n_steps
+        ep = episode_seeds(seed, episode + 1, purpose)[episode]
+        self.batch = self.simulator.batch([np.random.default_rng(ep)])
+        self.faults: list[Fault] = list(faults)
+        self.in_place = self.initial.copy()
+        self.k = 0
+        self.observations: list[np.ndarray] = []
+        self.actions: list[np.ndarray] = []
+        self.rewards: list[float] = []
+        self.writes: list[tuple[int, str, float]] = []
+        """Every MV write: (step, signal, physical value)."""
+        self.violations: list[str] = []
+        self._published = _Published()
+
+    async def _begin(self) -> None:
+        """Draw the initial state and the first measurement; publish step 0."""
+        self.batch.reset_state()
+        self.observations.append(self.batch.observe()[0].copy())
+        await self._publish()
+
+    async def restart(self, *, seed: int = 0, episode: int = 0, purpose: str = "evaluation",
+                      n_steps: int | None = None, faults: Sequence[Fault] = ()) -> None:  # fmt: skip
+        """Serve another episode on the same server (its MVs back at the initial action).
+
+        Starting an OPC UA server costs seconds (its standard address space); tests and
+        benchmarks serve many short episodes on one.
+        """
+        from asyncua import ua
+
+        self._episode(seed, episode, purpose, n_steps, faults)
+        self._written.clear()
+        self.done.clear()
+        if self.relay is not None:
+            self.relay.delay = 0.0
+            self.relay.drop()  # a new episode, new clients
+        for j, tag in enumerate(self.tags.actions):
+            phys = float(self.spec.actions[j].to_physical(self.initial[j]))
+            await self._write(tag.node, phys, ua.VariantType.Double)
+        if self.tags.enable:
+            await self._write(self.tags.enable, True, ua.VariantType.Boolean)
+        self.writes.clear()
+        await self._begin()
 
     # ----------------------------------------------------------------------------- serving
 
@@ -185,10 +224,9 @@ class VirtualPlant:
             except OSError as err:
                 await server.stop()
                 raise LiveError(f"cannot listen on 127.0.0.1:{public}: {one_line(err)}") from None
-        self.batch.reset_state()
-        self.observations.append(self.batch.observe()[0].copy())
-        await self._publish()
-        self._spawn(self._heartbeat_timer())
+        await self._begin()
+        if self.period is not None:
+            self._spawn(self._heartbeat_timer())
         return self.endpoint
 
     async def run(self) -> None:
@@ -267,7 +305,7 @@ class VirtualPlant:
         for tag in tags.measurements:
             await self._variable(tag.node, "measurement", 0.0, dbl, unit=tag.unit)
         for j, tag in enumerate(tags.actions):
-            phys = float(spec.actions[j].to_physical(self.in_place[j]))
+            phys = float(spec.actions[j].to_physical(self.initial[j]))
             await self._variable(tag.node, f"mv:{j}", phys, dbl, writable=True, unit=tag.unit)
             if tag.readback:
                 await self._variable(tag.readback, f"readback:{j}", phys, dbl, unit=tag.unit)
@@ -400,7 +438,8 @@ class VirtualPlant:
             for fault in self.faults:
                 start = fault.start or 0
                 if fault.kind == "disable" and self.k in (start, start + fault.steps):
-                    await self._write(tags.enable, self.k == start, ua.VariantType.Boolean)
+                    on = self.k == start + fault.steps  # off at its start, on at its end
+                    await self._write(tags.enable, on, ua.VariantType.Boolean)
         if not self._active("heartbeat"):
             self._beat += 1
         if tags.heartbeat:
@@ -434,7 +473,7 @@ class VirtualPlant:
             self._spawn(self.relay.outage(fault.seconds))
 
     async def _heartbeat_timer(self) -> None:
-        """Between samples the heartbeat keeps counting, as a control system's does."""
+        """Between the samples of a clock the heartbeat keeps counting, as a control system's."""
         from asyncua import ua
 
         interval = min(0.5, (self.period or 1.0) / 2)
@@ -489,6 +528,13 @@ class PlantThread:
 
     def __exit__(self, *exc: Any) -> None:
         self.stop()
+
+    def restart(self, **episode: Any) -> None:
+        """Serve another episode (:meth:`VirtualPlant.restart`'s options) and run it."""
+        if self._run is not None:
+            self._run.cancel()
+        self.call(self.plant.restart(**episode))
+        self._run = asyncio.run_coroutine_threadsafe(self.plant.run(), self.loop)
 
     def call(self, coro: Any, timeout: float = 30.0) -> Any:
         """Run ``coro`` on the plant's loop and wait for its result."""
