@@ -235,11 +235,10 @@ class VirtualPlant:
             if self.period is None:
                 await self._written.wait()
                 self._written.clear()
-                for _ in range(3):  # let the answer to that write leave before the step runs
-                    await asyncio.sleep(0)
+                await asyncio.sleep(0.001)  # the answer to that write leaves first
             else:
                 await asyncio.sleep(self.period)
-            self._step()
+            await self._step()
             await self._publish()
         self.done.set()
 
@@ -389,9 +388,12 @@ class VirtualPlant:
             out[j] = min(max(a, signal.low), signal.high)
         return out
 
-    def _step(self) -> None:
+    async def _step(self) -> None:
+        """Integrate one interval with the MVs in place (in a worker thread: meanwhile the
+        server keeps answering, as a control system does while its plant moves)."""
         self.in_place = self._read_actions()
-        result = self.batch.step(self.in_place[None, :])
+        loop = asyncio.get_running_loop()
+        result = await loop.run_in_executor(None, self.batch.step, self.in_place[None, :])
         self.actions.append(self.in_place.copy())
         self.rewards.append(float(result.reward[0]))
         self.observations.append(result.observation[0].copy())
@@ -417,7 +419,7 @@ class VirtualPlant:
         now, dbl = datetime.now(timezone.utc), ua.VariantType.Double
         obs, spec, tags = self.observations[-1], self.spec, self.tags
         for j, tag in enumerate(tags.measurements):
-            name, value = spec.observations[j].name, float(spec.observations[j].to_physical(obs[j]))
+            name, value = spec.observations[j].name, _wire_value(spec.observations[j], obs[j])
             active = {f.kind for f in self.faults if f.signal == name and f.active(self.k)}
             if "stale" in active:
                 continue  # neither value nor timestamp move
@@ -496,6 +498,27 @@ class VirtualPlant:
             "actions": np.array(self.actions).reshape(-1, n_act),
             "rewards": np.array(self.rewards, dtype=float),
         }
+
+
+def _wire_value(signal: Any, scaled: float) -> float:
+    """The physical value to publish for a scaled measurement.
+
+    ``offset + scale·y`` rounded to a double does not always convert back to exactly ``y``;
+    within a few units in the last place there is often one that does, and a test plant
+    publishes that one, so that ``serve`` decides on exactly the measurement ``hoflon control``
+    decides on (a one-ulp difference can tip a near-tie in the decision). Where none exists
+    (a small deviation around a large offset) the rounded value stays.
+    """
+    value = float(signal.to_physical(scaled))
+    if not math.isfinite(value) or float(signal.to_scaled(value)) == scaled:
+        return value
+    for direction in (math.inf, -math.inf):
+        near = value
+        for _ in range(4):
+            near = math.nextafter(near, direction)
+            if float(signal.to_scaled(near)) == scaled:
+                return near
+    return value
 
 
 def _prefix(tags: TagMap, short: str) -> str:
