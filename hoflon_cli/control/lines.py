@@ -118,6 +118,10 @@ class ActionLattice:
             )
         return out
 
+    def edges(self, axis: int) -> tuple[np.ndarray, np.float32, np.float32]:
+        """The float32 thresholds strictly inside the box along ``axis``, and its bounds."""
+        return self._inner[axis], np.float32(self.low[axis]), np.float32(self.high[axis])
+
     def split_position(self, axis: int, threshold: np.ndarray) -> np.ndarray:
         """For thresholds t on action ``axis``: how many lattice indices satisfy x < t.
 
@@ -158,7 +162,7 @@ class CriticLines:
     (:meth:`hoflon_cli.control.trees.ReducedTrees.line`), with bit-identical sums.
 
     Args:
-        trees: The critic's tagged trees, with the lattice's split positions.
+        trees: The critic's packed trees, with their lattice.
     """
 
     def __init__(self, trees: CriticTrees) -> None:
@@ -194,10 +198,10 @@ class CriticLines:
                 unheld_value if held is None else np.ascontiguousarray(held[:, axis], np.float32)
             )
         trees = self.trees
+        inner, low, high = self.lattice.edges(axis)
         steps = full_line_kernel(
-            trees.code,
+            trees.forest,
             trees.thr,
-            trees.position,
             trees.kind,
             trees.roots,
             x,
@@ -205,6 +209,8 @@ class CriticLines:
             unheld_value,
             has_integrator,
             axis,
-            size,
+            inner,
+            low,
+            high,
         )
         return np.cumsum(steps, axis=1)[:, :size]

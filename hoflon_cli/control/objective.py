@@ -500,8 +500,8 @@ class StepProblem:
             raise ValueError("critic_line needs an Objective built with exact_lines")
         actions = np.asarray(actions, dtype=np.float64)
         if self.objective.compiled is not None:
-            size = lines.lattice.sizes[axis]
-            sums = self.reduced.line(actions, axis, size, self.low, self.high)
+            edges = lines.lattice.edges(axis)
+            sums = self.reduced.line(actions, axis, edges, self.low, self.high)
         else:
             sums = self._full_line(actions, axis)
         points, valid = lines.lattice.points(axis, self.previous[:, axis])

@@ -3,20 +3,22 @@
 Two node tables are walked here.
 
 *The packed critic forest* (:class:`~hoflon_cli.control.trees.CriticTrees`): nodes in
-depth-first pre-order, so a left child follows its parent; per node one int32 ``code`` and one
-float32 ``thr``. ``code`` holds the split feature (bits 0–7), :data:`DEFAULT_LEFT` (a missing
-value goes left), :data:`LEAF`, and the offset of the right child from the node (bits 10–30).
-``thr`` is the split threshold (``x < thr`` goes left) or, at a leaf, its value. ``kind[f]``
-says what feature f is: 0 a state feature, ``1 + j`` action j, ``INTEGRATOR + j`` the
-integrator that action j holds.
+depth-first pre-order, so a left child follows its parent; per node 8 bytes, ``forest[q, 0]``
+an int32 code and ``thr[q, 1]`` (the same memory as float32) the split threshold (``x < thr``
+goes left) or, at a leaf, its value. The code holds the split feature (bits 0–7),
+:data:`DEFAULT_LEFT` (a missing value goes left), :data:`LEAF`, and the offset of the right
+child from the node (bits 10–30). ``kind[f]`` says what feature f is: 0 a state feature,
+``1 + j`` action j, ``INTEGRATOR + j`` the integrator that action j holds. A line search along
+action j finds where a split sends the lattice's cells from the lattice's own edges
+(``inner``, ``low``, ``high``: :meth:`~hoflon_cli.control.lines.ActionLattice.split_position`).
 
 *Reduced trees* (:class:`~hoflon_cli.control.trees.ReducedTrees`): per node four int32
-``(left, right, feature, position)`` and a float32 value. The feature indexes a candidate's
+``(left, right, feature, flags)`` and a float32 value. The feature indexes a candidate's
 vector ``(a_0 … a_{d−1}, b_0 … b_{d−1})`` of float32 actions and on-bound flags (0/1); a bound
 split has threshold 0.5, so the held integrator's child is on the right. A leaf points to
-itself, so a walk may run a fixed number of steps; ``position`` holds the lattice split
-position of an action split (line searches), with :data:`REDUCED_DEFAULT_LEFT` for a missing
-action.
+itself, so a walk may run a fixed number of steps (the tree's depth; candidates are walked
+eight at a time, after the path their group's box takes as a whole); ``flags`` holds :data:`REDUCED_DEFAULT_LEFT` for an action split whose
+missing value goes left.
 """
 
 from __future__ import annotations
@@ -49,7 +51,7 @@ LANES = 8
 
 
 @compiled
-def predict_kernel(code, thr, roots, base, rows, out):  # pragma: no cover - compiled
+def predict_kernel(forest, thr, roots, base, rows, out):  # pragma: no cover - compiled
     n = rows.shape[0]
     for i in range(n):
         out[i] = base
@@ -57,20 +59,20 @@ def predict_kernel(code, thr, roots, base, rows, out):  # pragma: no cover - com
         root = roots[t]
         for i in range(n):
             q = root
-            c = code[q]
+            c = forest[q, 0]
             while not c & 512:
                 x = rows[i, c & 255]
-                go_left = x < thr[q]
+                go_left = x < thr[q, 1]
                 if x != x:  # missing: the default child
                     go_left = (c & 256) != 0
                 q = q + 1 if go_left else q + (c >> 10)
-                c = code[q]
-            out[i] += thr[q]  # float32 += float32, tree by tree, as XGBoost adds
+                c = forest[q, 0]
+            out[i] += thr[q, 1]  # float32 += float32, tree by tree, as XGBoost adds
 
 
 @compiled
 def reduce_kernel(  # pragma: no cover - compiled; tested through CriticTrees.reduce
-    code, thr, position, kind, roots, x, held, unheld, d, nodes, values, out_roots, out_depth
+    forest, thr, kind, roots, x, held, unheld, d, nodes, values, out_roots, out_depth
 ):
     n, n_trees = x.shape[0], roots.shape[0]
     capacity = nodes.shape[0]
@@ -87,7 +89,7 @@ def reduce_kernel(  # pragma: no cover - compiled; tested through CriticTrees.re
             while top > 0:
                 top -= 1
                 q, link, depth = stack_node[top], stack_link[top], stack_depth[top]
-                c = code[q]
+                c = forest[q, 0]
                 k = 0
                 while not c & 512:  # resolve the state splits
                     f = c & 255
@@ -96,10 +98,10 @@ def reduce_kernel(  # pragma: no cover - compiled; tested through CriticTrees.re
                         if k < 64:  # an action split: kept
                             break
                         axis = k - 64
-                        held_left = held[e, axis] < thr[q]
+                        held_left = held[e, axis] < thr[q, 1]
                         if held[e, axis] != held[e, axis]:
                             held_left = (c & 256) != 0
-                        unheld_left = unheld[e, axis] < thr[q]
+                        unheld_left = unheld[e, axis] < thr[q, 1]
                         if unheld[e, axis] != unheld[e, axis]:
                             unheld_left = (c & 256) != 0
                         if held_left != unheld_left:  # a bound split: kept
@@ -108,11 +110,11 @@ def reduce_kernel(  # pragma: no cover - compiled; tested through CriticTrees.re
                         k = 0
                     else:
                         v = xe[f]
-                        go_left = v < thr[q]
+                        go_left = v < thr[q, 1]
                         if v != v:  # missing: the default child
                             go_left = (c & 256) != 0
                         q = q + 1 if go_left else q + (c >> 10)
-                    c = code[q]
+                    c = forest[q, 0]
                 if count >= capacity or top + 2 > 256:
                     return -1  # the caller retries with more room
                 r = count
@@ -123,20 +125,20 @@ def reduce_kernel(  # pragma: no cover - compiled; tested through CriticTrees.re
                     nodes[link >> 1, link & 1] = r
                 if c & 512:  # a leaf points to itself
                     nodes[r, 0], nodes[r, 1], nodes[r, 2], nodes[r, 3] = r, r, 0, 0
-                    values[r] = thr[q]
+                    values[r] = thr[q, 1]
                     deepest = max(deepest, depth)
                     continue
                 right = q + (c >> 10)
                 if k < 64:
                     nodes[r, 2] = k - 1
-                    nodes[r, 3] = position[q] | ((c & 256) << 22)
-                    values[r] = thr[q]
+                    nodes[r, 3] = (c & 256) << 22
+                    values[r] = thr[q, 1]
                     left_child, right_child = q + 1, right
                 else:  # left: the unheld integrator's child, right: the held one's
                     axis = k - 64
                     nodes[r, 2], nodes[r, 3] = d + axis, 0
                     values[r] = 0.5
-                    held_left = held[e, axis] < thr[q]
+                    held_left = held[e, axis] < thr[q, 1]
                     if held[e, axis] != held[e, axis]:
                         held_left = (c & 256) != 0
                     left_child = right if held_left else q + 1
@@ -159,13 +161,23 @@ def score_kernel(  # pragma: no cover - compiled; tested through ReducedTrees.sc
     nodes, values, roots, depth, base, features, out
 ):
     n, n_trees = roots.shape
-    m = features.shape[1]
+    m, width = features.shape[1], features.shape[2]
+    groups = (m + 7) // 8
+    lo = np.empty((groups, width), dtype=np.float32)  # each group's box of features
+    hi = np.empty((groups, width), dtype=np.float32)
     lane = np.empty(8, dtype=np.int64)
     for e in range(n):
         fe = features[e]
         oe = out[e]
         for k in range(m):
             oe[k] = base
+        for g in range(groups):
+            for f in range(width):
+                lo[g, f] = hi[g, f] = fe[8 * g, f]
+            for k in range(8 * g + 1, min(8 * g + 8, m)):
+                for f in range(width):
+                    lo[g, f] = min(lo[g, f], fe[k, f])
+                    hi[g, f] = max(hi[g, f], fe[k, f])
         for t in range(n_trees):
             root = roots[e, t]
             steps = depth[e, t]
@@ -174,31 +186,47 @@ def score_kernel(  # pragma: no cover - compiled; tested through ReducedTrees.sc
                 for k in range(m):
                     oe[k] += leaf
                 continue
-            k = 0
-            while k + 8 <= m:  # eight independent walks of the same number of steps
-                for u in range(8):
-                    lane[u] = root
-                for _ in range(steps):
-                    for u in range(8):
-                        q = lane[u]
-                        lane[u] = nodes[q, 1 - np.int64(fe[k + u, nodes[q, 2]] < values[q])]
-                for u in range(8):
-                    oe[k + u] += values[lane[u]]  # float32, tree by tree: XGBoost's sum
-                k += 8
-            while k < m:
+            for g in range(groups):
+                # the path a group of eight shares: splits its whole box passes one way
                 q = root
-                for _ in range(steps):
-                    q = nodes[q, 1 - np.int64(fe[k, nodes[q, 2]] < values[q])]
-                oe[k] += values[q]
-                k += 1
+                left = steps
+                while left > 0 and nodes[q, 0] != q:
+                    if hi[g, nodes[q, 2]] < values[q]:
+                        q = nodes[q, 0]
+                    elif lo[g, nodes[q, 2]] >= values[q]:
+                        q = nodes[q, 1]
+                    else:
+                        break
+                    left -= 1  # the subtree below is at most this deep
+                k = 8 * g
+                if nodes[q, 0] == q:
+                    leaf = values[q]
+                    for j in range(k, min(k + 8, m)):
+                        oe[j] += leaf
+                elif k + 8 <= m:  # eight independent walks of the same number of steps
+                    for u in range(8):
+                        lane[u] = q
+                    for _ in range(left):
+                        for u in range(8):
+                            r = lane[u]
+                            lane[u] = nodes[r, 1 - np.int64(fe[k + u, nodes[r, 2]] < values[r])]
+                    for u in range(8):
+                        oe[k + u] += values[lane[u]]  # float32, tree by tree: XGBoost's sum
+                else:
+                    for j in range(k, m):
+                        r = q
+                        for _ in range(left):
+                            r = nodes[r, 1 - np.int64(fe[j, nodes[r, 2]] < values[r])]
+                        oe[j] += values[r]
 
 
 @compiled
 def reduced_line_kernel(  # pragma: no cover - compiled; tested through ReducedTrees.line
-    nodes, values, roots, actions, on_bound, axis, size
+    nodes, values, roots, actions, on_bound, axis, inner, low, high
 ):
     n, n_trees = roots.shape
     d = actions.shape[1]
+    size = len(inner) + 3  # the bound low, the cells between the edges, the bound high
     steps = np.zeros((n, size + 1))
     stack_node = np.empty(256, dtype=np.int64)
     stack_lo = np.empty(256, dtype=np.int64)
@@ -214,7 +242,10 @@ def reduced_line_kernel(  # pragma: no cover - compiled; tested through ReducedT
                 while nodes[q, 0] != q:
                     left, right, f = nodes[q, 0], nodes[q, 1], nodes[q, 2]
                     if f == axis:  # split on this line's action
-                        p = nodes[q, 3] & 0x3FFFFFFF
+                        # the lattice cells left of the split (ActionLattice.split_position)
+                        t = values[q]
+                        p = np.searchsorted(inner, t, side="right")
+                        p += (low < t) + (high <= t) + (high < t)
                         if hi >= p:  # the right part waits on the stack
                             stack_node[top], stack_lo[top], stack_hi[top] = right, max(lo, p), hi
                             top += 1
@@ -248,9 +279,10 @@ def reduced_line_kernel(  # pragma: no cover - compiled; tested through ReducedT
 
 @compiled
 def full_line_kernel(  # pragma: no cover - compiled; tested through CriticLines.line
-    code, thr, position, kind, roots, x, held_value, unheld_value, has_integrator, axis, size
+    forest, thr, kind, roots, x, held_value, unheld_value, has_integrator, axis, inner, low, high
 ):
     n = x.shape[0]
+    size = len(inner) + 3  # the bound low, the cells between the edges, the bound high
     steps = np.zeros((n, size + 1))
     stack_node = np.empty(256, dtype=np.int64)
     stack_lo = np.empty(256, dtype=np.int64)
@@ -265,13 +297,15 @@ def full_line_kernel(  # pragma: no cover - compiled; tested through CriticLines
                 top -= 1
                 q, lo, hi = stack_node[top], stack_lo[top], stack_hi[top]
                 leaf = True
-                c = code[q]
+                c = forest[q, 0]
                 while not c & 512:
                     left, right = q + 1, q + (c >> 10)
                     k = kind[c & 255]
-                    t = thr[q]
+                    t = thr[q, 1]
                     if k == action_kind:
-                        p = position[q]
+                        # the lattice cells left of the split (ActionLattice.split_position)
+                        p = np.searchsorted(inner, t, side="right")
+                        p += (low < t) + (high <= t) + (high < t)
                         if hi >= p:  # the right part waits on the stack
                             stack_node[top], stack_lo[top], stack_hi[top] = right, max(lo, p), hi
                             top += 1
@@ -305,8 +339,8 @@ def full_line_kernel(  # pragma: no cover - compiled; tested through CriticLines
                         if v != v:  # missing: the default child
                             go_left = (c & 256) != 0
                         q = left if go_left else right
-                    c = code[q]
+                    c = forest[q, 0]
                 if leaf:
-                    steps[e, lo] += thr[q]
-                    steps[e, hi + 1] -= thr[q]
+                    steps[e, lo] += thr[q, 1]
+                    steps[e, hi + 1] -= thr[q, 1]
     return steps

@@ -55,6 +55,11 @@ class CriticTrees:
     Raises:
         ValueError: A tree layout the packed table cannot hold (more than 256 features,
             trees deeper than 100 or too large), or splits on a column the critic lacks.
+
+    Attributes:
+        forest: (n_nodes, 2) int32 node records (:mod:`~hoflon_cli.control.tree_kernels`).
+        thr: ``forest`` viewed as float32 (column 1: thresholds and leaf values).
+        kind: (256,) what each feature is: 0 a state, 1 + j action j, 64 + j its integrator.
     """
 
     def __init__(
@@ -85,32 +90,37 @@ class CriticTrees:
         self.lattice = lattice
         self.action_columns = np.asarray(action_columns, dtype=np.int64)
         self.integrator_columns = np.asarray(integrator_columns, dtype=np.int64)
-        self.code = (
+        code = (
             (offset << kernels.OFFSET_SHIFT)
             | np.where(leaf, kernels.LEAF, 0)
             | np.where(forest.default_left & ~leaf, kernels.DEFAULT_LEFT, 0)
             | np.where(leaf, 0, feature)
-        ).astype(np.int32)
-        self.thr = forest.threshold.copy()
+        )
+        # code and threshold side by side: a visit reads one 8-byte record
+        self.forest = np.empty((len(leaf), 2), dtype=np.int32)
+        self.forest[:, 0] = code
+        self.forest[:, 1] = forest.threshold.view(np.int32)
+        self.thr = self.forest.view(np.float32)  # the same memory: column 1 as float32
         self.kind = np.zeros(256, dtype=np.int64)
-        # the lattice split position of an action split: how many line cells lie left of it
-        self.position = np.zeros(len(leaf), dtype=np.int32)
         for axis, column in enumerate(self.action_columns):
             if column >= 0:
                 self.kind[column] = 1 + axis
-                at = ~leaf & (feature == column)
-                if lattice is not None:
-                    self.position[at] = lattice.split_position(axis, self.thr[at])
         for axis, column in enumerate(self.integrator_columns):
             if column >= 0:
                 self.kind[column] = kernels.INTEGRATOR + axis
         self._room = 64 * len(self.roots)  # reduced nodes per episode to allocate (grows)
 
+    def line_edges(self, axis: int) -> tuple[np.ndarray, np.float32, np.float32]:
+        """The lattice along ``axis`` as the line walks read it: inner edges, low, high (float32)."""
+        if self.lattice is None:
+            raise ValueError("these trees have no lattice for line searches")
+        return self.lattice.edges(axis)
+
     def predict(self, rows: np.ndarray) -> np.ndarray:
         """float32 predictions of full critic rows (n, n_features): XGBoost's, bit for bit."""
         x = np.ascontiguousarray(rows, dtype=np.float32)
         out = np.empty(len(x), dtype=np.float32)
-        kernels.predict_kernel(self.code, self.thr, self.roots, self.base_score, x, out)
+        kernels.predict_kernel(self.forest, self.thr, self.roots, self.base_score, x, out)
         return out
 
     def integrator_values(
@@ -151,9 +161,8 @@ class CriticTrees:
             nodes = np.empty((room, 4), dtype=np.int32)
             values = np.empty(room, dtype=np.float32)
             count = kernels.reduce_kernel(
-                self.code,
+                self.forest,
                 self.thr,
-                self.position,
                 self.kind,
                 self.roots,
                 x,
@@ -236,7 +245,12 @@ class ReducedTrees:
         return out
 
     def line(
-        self, actions: np.ndarray, axis: int, size: int, low: np.ndarray, high: np.ndarray
+        self,
+        actions: np.ndarray,
+        axis: int,
+        edges: tuple[np.ndarray, np.float32, np.float32],
+        low: np.ndarray,
+        high: np.ndarray,
     ) -> np.ndarray:
         """Sum of leaf values at every lattice cell along ``axis``, the other actions fixed.
 
@@ -246,14 +260,15 @@ class ReducedTrees:
         Args:
             actions: (n, d) the current actions.
             axis: The action that varies.
-            size: Number of lattice indices along ``axis``.
+            edges: The lattice along ``axis`` (:meth:`CriticTrees.line_edges`).
             low, high: (d,) action bounds.
 
         Returns:
-            (n, size) float64: Q̂ minus the base score, up to float32 rounding.
+            (n, K_axis + 2) float64: Q̂ minus the base score, up to float32 rounding.
         """
         actions = np.asarray(actions, dtype=np.float64)
         on_bound = np.ascontiguousarray((actions <= low) | (actions >= high))
+        inner, lo32, hi32 = edges
         steps = kernels.reduced_line_kernel(
             self.nodes,
             self.values,
@@ -261,8 +276,11 @@ class ReducedTrees:
             np.ascontiguousarray(actions, dtype=np.float32),
             on_bound,
             axis,
-            size,
+            inner,
+            lo32,
+            hi32,
         )
+        size = len(inner) + 3
         return np.cumsum(steps, axis=1)[:, :size]
 
 
