@@ -80,9 +80,11 @@ def reduce_kernel(  # pragma: no cover - compiled; tested through CriticTrees.re
     stack_link = np.empty(256, dtype=np.int64)  # parent << 1 | side (−1: the root)
     stack_depth = np.empty(256, dtype=np.int64)
     count = 0
-    for e in range(n):
-        xe = x[e]
-        for t in range(n_trees):
+    # tree-major: a tree is read from memory once for all lockstep episodes (the reduction
+    # is bound by memory: the forest does not fit in cache)
+    for t in range(n_trees):
+        for e in range(n):
+            xe = x[e]
             stack_node[0], stack_link[0], stack_depth[0] = roots[t], -1, 0
             top = 1
             deepest = 0
