@@ -258,7 +258,8 @@ class LiveService:
             self._tick += self.period
             start = time.perf_counter()
             return await self._read(), start, 0, False
-        deadline = time.monotonic() + self.tags.heartbeat_timeout * self.period
+        # a trigger is due once a period; overdue by heartbeat_timeout periods, the plant stopped
+        deadline = time.monotonic() + (1.0 + self.tags.heartbeat_timeout) * self.period
         while True:
             start = time.perf_counter()
             readings = await self._read()

@@ -12,7 +12,8 @@ A control system publishes its tags in physical units under node ids of its own.
                                        # "clock" (no node: the service samples on its own clock)
     [heartbeat]                        # optional: the plant's own heartbeat counter
     node = "ns=2;s=poly.heartbeat"
-    timeout_samples = 2.0              # unchanged this many periods: the heartbeat stopped
+    timeout_samples = 2.0              # unchanged this many samples (or the trigger overdue
+                                       # by this many periods): the plant's heartbeat stopped
     [enable]                           # optional: the operator's switch (Boolean)
     node = "ns=2;s=poly.hoflon.enable"
     [status]                           # optional, each: what the service publishes

@@ -8,8 +8,9 @@ operator's enable switch, and steps the simulator:
 
 * **on write** (default): as soon as the service has written its heartbeat (the last tag of its
   one batched write), with the MVs then in place — as fast as the service decides;
-* **on a clock** (``clock=FACTOR``): every ``dt_seconds / FACTOR`` seconds, with whatever MVs
-  are in place then, like a real plant: a late write simply misses its sample.
+* **on a clock** (``clock=FACTOR``): every ``dt_seconds / FACTOR`` seconds from the service's
+  first write on, with whatever MVs are in place then, like a real plant: a late write simply
+  misses its sample.
 
 Episode ``i`` of ``seed`` is the same episode ``hoflon control`` evaluates: its generator is
 ``default_rng(episode_seeds(seed, i + 1, purpose)[i])``, drawn in the simulator's own order, so
@@ -165,14 +166,20 @@ class VirtualPlant:
         await self._publish()
 
     async def restart(self, *, seed: int = 0, episode: int = 0, purpose: str = "evaluation",
-                      n_steps: int | None = None, faults: Sequence[Fault] = ()) -> None:  # fmt: skip
+                      n_steps: int | None = None, faults: Sequence[Fault] = (),
+                      clock: float | None = None) -> None:  # fmt: skip
         """Serve another episode on the same server (its MVs back at the initial action).
+
+        ``clock`` as in the constructor (None: step on the service's writes).
 
         Starting an OPC UA server costs seconds (its standard address space); tests and
         benchmarks serve many short episodes on one.
         """
         from asyncua import ua
 
+        if clock is not None and not clock > 0:
+            raise LiveError(f"--clock must be positive, got {clock}")
+        self.clock, self.period = clock, None if clock is None else self.spec.dt_seconds / clock
         self._episode(seed, episode, purpose, n_steps, faults)
         self._written.clear()
         self.done.clear()
@@ -225,12 +232,18 @@ class VirtualPlant:
                 await server.stop()
                 raise LiveError(f"cannot listen on 127.0.0.1:{public}: {one_line(err)}") from None
         await self._begin()
-        if self.period is not None:
-            self._spawn(self._heartbeat_timer())
+        self._spawn(self._heartbeat_timer())
         return self.endpoint
 
     async def run(self) -> None:
-        """Step the episode to its end (on writes or on the clock)."""
+        """Step the episode to its end (on writes or on the clock).
+
+        A clock starts with the service's first write, so that an episode is not over before
+        the service is there; from then on the plant waits for nobody.
+        """
+        if self.period is not None:
+            await self._written.wait()
+            self._written.clear()
         while self.k < self.n_steps:
             if self.period is None:
                 await self._written.wait()
@@ -478,9 +491,10 @@ class VirtualPlant:
         """Between the samples of a clock the heartbeat keeps counting, as a control system's."""
         from asyncua import ua
 
-        interval = min(0.5, (self.period or 1.0) / 2)
         while True:
-            await asyncio.sleep(interval)
+            await asyncio.sleep(min(0.5, (self.period or 1.0) / 2))
+            if self.period is None:  # on writes the heartbeat counts the steps only
+                continue
             if self.tags.heartbeat and not self._active("heartbeat"):
                 self._beat += 1
                 await self._write(self.tags.heartbeat, self._beat, ua.VariantType.Int64)

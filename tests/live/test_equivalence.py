@@ -47,3 +47,15 @@ def test_serve_gives_the_episodes_of_control(plant, store, tag_file, plants) -> 
         np.testing.assert_allclose(samples[names].to_numpy(), expected[names].to_numpy(),
                                    rtol=1e-12, atol=1e-12)  # fmt: skip
         assert violations == [] and result.summary["mv_writes"] == STEPS
+
+
+def test_the_serve_command_reports_its_session(cli, store, tag_file, plants) -> None:
+    handle = plants(POLY)
+    handle.restart(seed=0, episode=3, n_steps=3)
+    result = cli(store, "serve", "--plant", "poly", "--endpoint", handle.endpoint, "--tags",
+                 str(tag_file("poly")), "--mode", "control", "--insecure", "--profile", "small",
+                 "--clock", "1800", "--samples", "3", json=True)  # fmt: skip
+    data = cli.json_out(result)
+    assert data["artifact"] == "polymerization-cstr/session/v1" and data["recovered"] == []
+    assert data["summary"]["served"] == 3 and data["summary"]["mv_writes"] == 3
+    assert set(data["artifacts"]) == {"critic", "aae", "dataset"}

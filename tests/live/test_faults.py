@@ -128,3 +128,21 @@ def test_a_fault_written_into_the_command_node_acts(store, tag_file, plants) -> 
 
     asyncio.run(command())
     assert [str(f) for f in handle.plant.faults] == ["bad:T@1+1"]
+
+
+def test_on_a_clock_a_late_or_skipped_sample_is_a_fault(store, tag_file, plants) -> None:
+    """A plant on its own clock does not wait: an answer held past the period is a late
+    decision, and the sample it made the service skip is one too, never a silent skip."""
+    handle = plants(POLY)
+    clock = POLY.spec.dt_seconds / 0.25  # a sample every 0.25 s
+    handle.restart(seed=0, episode=0, n_steps=16, clock=clock,
+                   faults=[parse_fault("slow:0.6@3", POLY.spec.observation_names)])  # fmt: skip
+    result = serve(open_store(store), POLY, endpoint=handle.endpoint, tags=tag_file("poly"),
+                   mode="control", security=ClientSecurity(insecure=True), profile="small",
+                   clock=clock, samples=13)  # fmt: skip
+    frame = pd.read_parquet(result.artifact.path / "samples.parquet")
+    at = frame[frame["trigger"] == 3].iloc[0]
+    assert at["mode"] == "fallback" and at["reason"] == "late" and "late:" in at["detail"]
+    assert frame["detail"].str.contains("missed").any()  # the sample the delay made it skip
+    check_writes(POLY, handle.plant)
+    assert frame["mode"].iloc[-1] == "hoflon"
