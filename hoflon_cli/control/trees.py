@@ -110,6 +110,15 @@ class CriticTrees:
                 self.kind[column] = kernels.INTEGRATOR + axis
         self._room = 64 * len(self.roots)  # reduced nodes per episode to allocate (grows)
 
+    def __getstate__(self) -> dict[str, Any]:
+        state = dict(self.__dict__)
+        del state["thr"]  # a view of ``forest``: rebuilt on unpickling, not sent twice
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self.thr = self.forest.view(np.float32)
+
     def line_edges(self, axis: int) -> tuple[np.ndarray, np.float32, np.float32]:
         """The lattice along ``axis`` as the line walks read it: inner edges, low, high (float32)."""
         if self.lattice is None:

@@ -254,3 +254,21 @@ def test_an_unknown_backend_is_refused() -> None:
     spec = get_plant("poly").spec
     with pytest.raises(ValueError, match="backend"):
         Objective(spec, ToyCritic(spec), NoManifold(spec), critic_backend="gpu")
+
+
+def test_the_packed_trees_pickle_once_and_score_the_same(toy: Any) -> None:
+    import pickle
+
+    spec = get_plant("paper").spec
+    critic = toy["paper"].critic
+    objective = _objective(spec, critic)
+    copy = pickle.loads(pickle.dumps(objective))
+    assert copy.trees is not None and objective.trees is not None
+    assert copy.trees.thr.base is copy.trees.forest  # the threshold view shares the records
+    assert "thr" not in objective.trees.__getstate__()  # the records travel once
+    state = _state(spec, 3, 12)
+    candidates = _candidates(spec, critic_action_knots(critic, spec), 3, 50, 13)
+    np.testing.assert_array_equal(
+        copy.problem(*state).evaluate(candidates).q_hat,
+        objective.problem(*state).evaluate(candidates).q_hat,
+    )
