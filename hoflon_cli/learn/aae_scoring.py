@@ -17,15 +17,12 @@ tanh or LeakyReLU, batch-norm in eval mode, a tanh output for the paper variant)
 both plants' feature counts. In both, the min-max scaling is scikit-learn's arithmetic
 (``x·scale_ + min_`` and back), without its per-call input validation.
 
-A row's result in :class:`ManifoldPass` never depends on the rows that share its call:
-
-- OpenBLAS computes a product with one row as a matrix-vector product (GEMV), which rounds
-  differently from the matrix-matrix kernel (GEMM) used for two rows or more; a single row is
-  therefore scored beside a copy of itself, so every product runs on GEMM;
-- long batches run in chunks of :data:`CHUNK_ROWS` rows (each at least two): every product stays
-  below OpenBLAS's threading threshold (one thread, no contention with parallel episodes) and in
-  cache, and GEMM rounds a row the same whatever its neighbours;
-- everything else is elementwise.
+A row's result in :class:`ManifoldPass` never depends on the rows that share its call, on any
+CPU: its dense layers are a compiled loop (:func:`dense_kernel`) that sums each output over the
+inputs in one fixed order, row by row. BLAS gives no such promise: OpenBLAS rounds a one-row
+product (GEMV) differently from a many-row one (GEMM), and on some CPUs (seen on an AMD EPYC
+with OpenBLAS 0.3.31) its GEMM rounds a row differently with its position and alignment in the
+batch. Everything else is elementwise.
 
 (torch's kernels for one to three rows round differently from larger batches; the objective
 pads such calls, ``hoflon_cli.control.objective.MIN_AAE_ROWS``.)
@@ -47,6 +44,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from hoflon_cli.errors import ArtifactError
+from hoflon_cli.learn.forest import compiled
 
 if TYPE_CHECKING:
     import torch
@@ -66,7 +64,7 @@ WEIGHTS_FILE = "weights.npz"
 """Name of the float32 scoring weights beside ``model.pt``."""
 
 CHUNK_ROWS = 128
-"""Rows per chunk of a long batch (64×32 weights: 128·64·32 products, OpenBLAS's one-thread limit)."""
+"""Rows per chunk of a long batch (each layer's activations stay in cache)."""
 
 _NETWORKS = ("encoder", "decoder")
 _BATCH_NORM_ENTRIES = ("weight", "bias", "running_mean", "running_var")
@@ -248,8 +246,9 @@ class ManifoldPass:
     def _run(layers: tuple[_Layer, ...], h: np.ndarray) -> np.ndarray:
         for layer in layers:
             if layer.kind == "linear":
-                h = h @ layer.a
-                h += layer.b
+                out = np.empty((len(h), layer.a.shape[1]), dtype=np.float32)
+                dense_kernel(np.ascontiguousarray(h), layer.a, layer.b, out)
+                h = out
             elif layer.kind == "scale":
                 h *= layer.a
                 h += layer.b
@@ -261,16 +260,13 @@ class ManifoldPass:
 
     def _apply(self, scaled: np.ndarray, layers: tuple[_Layer, ...]) -> np.ndarray:
         """``layers`` applied to scaled rows, float32 inside, float64 out."""
-        n = len(scaled)
         x = scaled.astype(np.float32)
-        if n == 1:  # GEMV rounds differently from GEMM: score the row beside a copy of itself
-            x = np.repeat(x, 2, axis=0)
         if len(x) <= CHUNK_ROWS:
             out = self._run(layers, x)
-        else:
+        else:  # in chunks that stay in cache
             chunks = np.array_split(x, -(-len(x) // CHUNK_ROWS))
             out = np.concatenate([self._run(layers, chunk) for chunk in chunks])
-        return out[:n].astype(np.float64)
+        return out.astype(np.float64)
 
     def encode(self, scaled: np.ndarray) -> np.ndarray:
         """Latent codes (n, latent_dim) of scaled rows (n, n_features), float64."""
@@ -279,6 +275,22 @@ class ManifoldPass:
     def reconstruct(self, scaled: np.ndarray) -> np.ndarray:
         """Scaled reconstructions of scaled rows, float64."""
         return self._apply(scaled, self.encoder + self.decoder)
+
+
+@compiled
+def dense_kernel(h, a, b, out):  # pragma: no cover - compiled
+    """``out = h @ a + b`` in float32, each output summed over j = 0 … m−1 in that order."""
+    n, m = h.shape
+    o = a.shape[1]
+    for r in range(n):
+        for c in range(o):
+            out[r, c] = 0.0
+        for j in range(m):
+            x = h[r, j]
+            for c in range(o):
+                out[r, c] += x * a[j, c]
+        for c in range(o):
+            out[r, c] += b[c]
 
 
 class TorchPass:
