@@ -147,11 +147,10 @@ class OracleController:
         initial_plan(spec, self.config)  # fail early on a bad initial_plan
         self.features = plant.loop_features()
         self.low, self.high = spec.action_low, spec.action_high
-        self._planner: Any = None
-        self._planner_key: Any = None
+        self._planners: dict[str, Any] = {}
         self._n: int | None = None
         self._state: np.ndarray | None = None
-        self._plant: Plant | None = None
+        self._plant: Plant | list[Plant] | None = None
         self._previous: np.ndarray | None = None
         self._plans: list[np.ndarray | None] = []
         self.step = 0
@@ -159,8 +158,7 @@ class OracleController:
 
     def __getstate__(self) -> dict[str, Any]:
         state = dict(self.__dict__)
-        state["_planner"] = None  # rebuilt in the worker from the plant it is handed
-        state["_planner_key"] = None
+        state["_planners"] = {}  # rebuilt in the worker from the plant it is handed
         return state
 
     def reset(self, rngs: Sequence[np.random.Generator]) -> None:
@@ -177,17 +175,19 @@ class OracleController:
         """Per-episode parameters for metadata (none)."""
         return [{} for _ in range(self._n or 0)]
 
-    def observe_state(self, x: np.ndarray, plant: Plant) -> None:
-        """Receive the batch's true states x_k (n, n_x) and the plant that simulates them."""
+    def observe_state(self, x: np.ndarray, plant: Plant | list[Plant]) -> None:
+        """Receive the batch's true states x_k (n, n_x) and the plant that simulates them (or
+        each episode's own, perturbed, plant: the oracle plans with the model it runs on)."""
         self._state = np.array(x, dtype=np.float64, copy=True)
         self._plant = plant
 
     def _planner_for(self, plant: Plant) -> ShootingPlanner | CollocationPlanner:
-        key = (plant.spec.id, repr(plant.params), plant.n_steps)
-        if self._planner is None or self._planner_key != key:
-            self._planner = make_planner(self.plant, plant, self.config)
-            self._planner_key = key
-        return self._planner
+        key = f"{plant.model_key}|{plant.n_steps}"
+        if key not in self._planners:
+            if len(self._planners) >= 64:  # one batch's perturbed plants at most
+                self._planners.clear()
+            self._planners[key] = make_planner(self.plant, plant, self.config)
+        return self._planners[key]
 
     def act(self, observations: np.ndarray) -> np.ndarray:
         """a_k for every episode from its true state; advances the integrators."""
@@ -205,9 +205,9 @@ class OracleController:
             )
         from threadpoolctl import threadpool_limits
 
-        planner = self._planner_for(self._plant)
+        plants = self._plant if isinstance(self._plant, list) else [self._plant] * self._n
         with threadpool_limits(1):  # small matrix products: threads only contend
-            results, n_solved, seconds = self._plan_all(planner)
+            results, n_solved, seconds = self._plan_all(plants)
         actions = np.clip(np.stack([r.actions[0] for r in results]), self.low, self.high)
         errors = np.asarray(self.features.errors(observations), dtype=np.float64)
         self.features.advance(errors, self.features.hold_mask(actions))
@@ -226,11 +226,11 @@ class OracleController:
         self.step += 1
         return actions.copy()
 
-    def _plan_all(self, planner: Any) -> tuple[list[PlanResult], int, float]:
+    def _plan_all(self, plants: list[Plant]) -> tuple[list[PlanResult], int, float]:
         """Every episode's plan (identical planning inputs solved once); (plans, solved, s)."""
-        assert self._plant is not None and self._state is not None and self._n is not None
+        assert self._state is not None and self._n is not None
         started = time.perf_counter()
-        n_window = window_length(self.step, self._plant.n_steps, self.config.horizon)
+        n_window = window_length(self.step, plants[0].n_steps, self.config.horizon)
         fallback = initial_plan(self.spec, self.config)
         solved: dict[bytes, PlanResult] = {}
         results: list[PlanResult] = []
@@ -243,11 +243,15 @@ class OracleController:
                     self._plans[i], max(n_window, 1), fallback if prev is None else prev
                 )
             )
-            key = self._key(self._state[i], prev, warm) if self.config.dedupe else None
+            key = (
+                self._key(plants[i].model_key, self._state[i], prev, warm)
+                if self.config.dedupe
+                else None
+            )
             if key is not None and key in solved:
                 results.append(solved[key])
                 continue
-            result = planner.plan(self._state[i], self.step, prev, warm)
+            result = self._planner_for(plants[i]).plan(self._state[i], self.step, prev, warm)
             if key is not None:
                 solved[key] = result
             results.append(result)
@@ -258,8 +262,10 @@ class OracleController:
         )
 
     @staticmethod
-    def _key(x: np.ndarray, prev: np.ndarray | None, warm: np.ndarray | None) -> bytes:
-        parts = [np.ascontiguousarray(x, dtype=np.float64).tobytes(), b"|"]
+    def _key(
+        model: str, x: np.ndarray, prev: np.ndarray | None, warm: np.ndarray | None
+    ) -> bytes:
+        parts = [model.encode(), b"|", np.ascontiguousarray(x, dtype=np.float64).tobytes(), b"|"]
         parts.append(b"-" if prev is None else np.ascontiguousarray(prev).tobytes())
         parts.append(b"|")
         parts.append(b"-" if warm is None else np.ascontiguousarray(warm).tobytes())

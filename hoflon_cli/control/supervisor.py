@@ -360,8 +360,13 @@ class SupervisedController:
         """HOFLON's step log with the supervisor's columns."""
         return self.controller.step_log
 
+    def observe_health(self, age_samples: np.ndarray | None) -> None:
+        """The age of each measurement (samples), as its timestamps tell, for the next ``act``."""
+        self._age = None if age_samples is None else np.array(age_samples, dtype=float)
+
     def reset(self, rngs: Sequence[np.random.Generator]) -> None:
         """Start len(rngs) episodes: HOFLON in command, its a_{−1} in place."""
+        self._age = None
         self.controller.reset(rngs)
         self.supervisor.reset(len(rngs), np.tile(self.controller.initial, (len(rngs), 1)))
         self.reasons = []
@@ -382,7 +387,11 @@ class SupervisedController:
             decision = self.controller.propose(safe)
         except Exception as err:  # noqa: BLE001 - a failing decision is a fault, not a crash
             error = f"{type(err).__name__}: {err}"
-        health = Health(decision_seconds=time.perf_counter() - started, decision_error=error)
+        health = Health(
+            decision_seconds=time.perf_counter() - started,
+            decision_error=error,
+            age_samples=getattr(self, "_age", None),
+        )
         verdict = self.supervisor.step(observations, decision, health)
         self.controller.commit(verdict.actions, observations=safe)
         log = self.controller.step_log[-1]

@@ -11,8 +11,12 @@ ran in (tests pin this).
 True-state hook. A policy with a truthy ``wants_true_state`` attribute (only the true-model
 oracle, :class:`hoflon_cli.control.oracle.OracleController`) gets
 ``policy.observe_state(x, plant)`` — the batch's true states x_k (a copy) and the simulating
-plant — just before every ``act``. Nothing else changes, and other policies are never called
+plant (a perturbed batch: the list of each episode's own plant) — just before every ``act``. Nothing else changes, and other policies are never called
 differently.
+
+Health hook. On a perturbed batch, a policy with ``observe_health`` (the supervised controller)
+gets the age of every measurement its timestamps would show (dropped and delayed samples,
+:attr:`~hoflon_cli.plants.perturb.PerturbedBatch.sample_age`) before every ``act``.
 """
 
 from __future__ import annotations
@@ -27,6 +31,7 @@ import numpy as np
 from hoflon_cli.errors import PlantError
 from hoflon_cli.plants.base import Plant, PlantSpec
 from hoflon_cli.plants.definition import PlantDefinition
+from hoflon_cli.plants.perturb import EpisodePerturbation, PerturbedBatch
 from hoflon_cli.plants.registry import get_plant
 from hoflon_cli.policies.base import Policy
 
@@ -60,6 +65,9 @@ class Trajectories:
     """Name of the policy that acted."""
     policy_params: list[dict[str, Any]] = field(default_factory=list)
     """Per-episode policy parameters (e.g. PI gains)."""
+    seen: np.ndarray | None = None
+    """(n, K, n_obs) what the policy saw, where it differs from ``observations`` (a perturbed
+    plant's faulty sensors, docs/method.md §12); None otherwise."""
 
     @property
     def n_episodes(self) -> int:
@@ -105,7 +113,11 @@ class Trajectories:
         for names, values in groups:
             for j, name in enumerate(names):
                 data[name] = values[:, :, j].reshape(-1).astype(np.float64)
-        return {c: data[c] for c in spec.columns}
+        out = {c: data[c] for c in spec.columns}
+        if self.seen is not None:
+            for j, name in enumerate(spec.observation_names):
+                out[f"seen_{name}"] = self.seen[:, :, j].reshape(-1).astype(np.float64)
+        return out
 
     def to_pandas(self, run_ids: Sequence[int] | None = None) -> pd.DataFrame:
         """A frame with exactly ``spec.columns`` (float64 signals, int64 run_id/step)."""
@@ -145,6 +157,8 @@ def run_episodes(
     n_steps: int | None = None,
     plant_params: dict[str, Any] | None = None,
     on_step: Callable[[int], None] | None = None,
+    perturbations: Sequence[EpisodePerturbation] | None = None,
+    resting: np.ndarray | None = None,
 ) -> Trajectories:
     """Run ``len(rngs)`` closed-loop episodes in lockstep, one generator per episode.
 
@@ -155,13 +169,22 @@ def run_episodes(
         n_steps: override the episode length.
         plant_params: overrides of the plant's params dataclass.
         on_step: called with k after every step (progress).
+        perturbations: one drawn perturbation per episode: the episodes run on a
+            :class:`~hoflon_cli.plants.perturb.PerturbedBatch` (observations are then the true
+            measurements, ``seen`` what the policy saw).
+        resting: the action on the valves before a delayed first action arrives.
 
     Returns:
         The episodes' :class:`Trajectories`.
     """
     sim = simulator_for(plant, n_steps=n_steps, plant_params=plant_params)
     rngs = list(rngs)
-    batch = sim.batch(rngs)
+    batch: Any = (
+        sim.batch(rngs)
+        if perturbations is None
+        else PerturbedBatch(sim, rngs, perturbations, resting=resting)
+    )
+    plants = getattr(batch, "plants", sim)
     n, k_max = batch.n, sim.n_steps
     pspec = sim.spec
 
@@ -176,12 +199,20 @@ def run_episodes(
     out_state = np.empty((n, k_max, states.shape[1]))
     out_rew = np.empty((n, k_max))
     out_metric = np.empty((n, k_max))
+    out_seen = None if perturbations is None else np.empty_like(out_obs)
     wants_state = bool(getattr(policy, "wants_true_state", False))
+    wants_health = out_seen is not None and hasattr(policy, "observe_health")
     for k in range(k_max):
-        out_obs[:, k] = obs
+        if out_seen is None:
+            out_obs[:, k] = obs
+        else:
+            out_obs[:, k] = batch.true_observation
+            out_seen[:, k] = obs
         out_state[:, k] = batch.x
         if wants_state:
-            policy.observe_state(batch.x.copy(), sim)  # type: ignore[attr-defined]
+            policy.observe_state(batch.x.copy(), plants)  # type: ignore[attr-defined]
+        if wants_health:
+            policy.observe_health(batch.sample_age)  # type: ignore[attr-defined]
         actions = np.asarray(policy.act(obs), dtype=float)
         out_err[:, k] = policy.features.last_errors
         out_int[:, k] = policy.features.integrators
@@ -203,4 +234,5 @@ def run_episodes(
         states=out_state,
         policy_name=str(getattr(policy, "name", type(policy).__name__)),
         policy_params=list(policy.params()),
+        seen=out_seen,
     )

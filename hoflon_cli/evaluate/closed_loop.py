@@ -28,12 +28,14 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from hoflon_cli.errors import ConfigError, PlantError
+from hoflon_cli.plants.base import Plant
 
 if TYPE_CHECKING:
     import pandas as pd
 
-    from hoflon_cli.plants.base import Plant, PlantSpec
+    from hoflon_cli.plants.base import PlantSpec
     from hoflon_cli.plants.definition import PlantDefinition
+    from hoflon_cli.plants.perturb import EpisodePerturbation, PerturbationLevel
 
 __all__ = [
     "EVALUATION_SPAWN_KEY",
@@ -111,6 +113,27 @@ class Rollout:
 class _ChunkResult:
     frame: pd.DataFrame | None
     status: dict[int, tuple[str, str]]
+    perturbations: dict[int, dict[str, Any]] = field(default_factory=dict)
+
+
+def _draw(
+    sim: Plant, level: PerturbationLevel | None, seeds: Sequence[np.random.SeedSequence]
+) -> list[EpisodePerturbation] | None:
+    """Each episode's perturbation, from its own stream (the same for every policy)."""
+    if level is None:
+        return None
+    from hoflon_cli.plants.perturb import draw_perturbation, perturbation_seed
+
+    return [
+        draw_perturbation(
+            level,
+            sim,
+            sim.parameter_groups,
+            sim.sensor_spans,
+            np.random.default_rng(perturbation_seed(s)),
+        )
+        for s in seeds
+    ]
 
 
 def _log_columns(policy: Any, n: int, n_steps: int) -> dict[str, np.ndarray]:
@@ -131,12 +154,17 @@ def _simulate(
     seeds: Sequence[np.random.SeedSequence],
     run_ids: Sequence[int],
     n_steps: int | None,
+    stress: tuple[PerturbationLevel, np.ndarray] | None = None,
 ) -> _ChunkResult:
     from hoflon_cli.data.rollout import run_episodes
 
     rngs = [np.random.default_rng(s) for s in seeds]
+    level, resting = (None, None) if stress is None else stress
+    drawn = _draw(plant, level, seeds)
     with np.errstate(all="ignore"):
-        trajectories = run_episodes(plant, policy, rngs, n_steps=n_steps)
+        trajectories = run_episodes(
+            plant, policy, rngs, n_steps=n_steps, perturbations=drawn, resting=resting
+        )
     n, k = trajectories.n_episodes, trajectories.n_steps
     frame = trajectories.to_pandas(run_ids)
     for name, values in _log_columns(policy, n, k).items():
@@ -151,7 +179,12 @@ def _simulate(
         for r, ok in zip(run_ids, finite, strict=True)
     }
     frame["status"] = np.repeat([status[int(r)][0] for r in run_ids], k)
-    return _ChunkResult(frame, status)
+    described = (
+        {}
+        if drawn is None
+        else {int(r): d.describe(plant) for r, d in zip(run_ids, drawn, strict=True)}
+    )
+    return _ChunkResult(frame, status, described)
 
 
 def _run_chunk(
@@ -160,22 +193,37 @@ def _run_chunk(
     seeds: Sequence[np.random.SeedSequence],
     run_ids: Sequence[int],
     n_steps: int | None,
+    stress: tuple[PerturbationLevel, np.ndarray] | None = None,
 ) -> _ChunkResult:
     """One lockstep batch; on a simulator fault, the episodes one by one."""
     import pandas as pd
 
     try:
-        return _simulate(plant, policy, seeds, run_ids, n_steps)
+        return _simulate(plant, policy, seeds, run_ids, n_steps, stress)
     except PlantError as err:
         if len(seeds) == 1:
             return _ChunkResult(None, {int(run_ids[0]): (STATUS_FAILED, str(err))})
-    frames, status = [], {}
+    frames, status, described = [], {}, {}
     for s, r in zip(seeds, run_ids, strict=True):
-        result = _run_chunk(plant, policy, [s], [r], n_steps)
+        result = _run_chunk(plant, policy, [s], [r], n_steps, stress)
         status.update(result.status)
+        described.update(result.perturbations)
         if result.frame is not None:
             frames.append(result.frame)
-    return _ChunkResult(pd.concat(frames, ignore_index=True) if frames else None, status)
+    frame = pd.concat(frames, ignore_index=True) if frames else None
+    return _ChunkResult(frame, status, described)
+
+
+def _violations(sim: Plant, frame: pd.DataFrame) -> np.ndarray:
+    """Per step, whether the episode crossed one of the plant's safety limits (frame order)."""
+    spec = sim.spec
+    runs = frame["run_id"].to_numpy()
+    n_steps = int(frame.groupby("run_id").size().iloc[0])
+    n = len(frame) // n_steps
+    obs = frame[list(spec.observation_names)].to_numpy().reshape(n, n_steps, -1)
+    act = frame[list(spec.action_names)].to_numpy().reshape(n, n_steps, -1)
+    assert (runs.reshape(n, n_steps) == runs.reshape(n, n_steps)[:, :1]).all()
+    return sim.safety.violations(spec, obs, act).reshape(-1)
 
 
 def evaluate(
@@ -192,6 +240,8 @@ def evaluate(
     chunk_size: int = DEFAULT_CHUNK_SIZE,
     backend: str = "local",
     scheduler: str | None = None,
+    perturbation: PerturbationLevel | None = None,
+    safety: bool = False,
 ) -> Rollout:
     """Run ``n_episodes`` fresh closed-loop episodes of ``policy`` and score them.
 
@@ -211,6 +261,11 @@ def evaluate(
         backend: "local" (in this process or joblib workers) or "dask" (a Dask cluster); see
             :func:`hoflon_cli.parallel.run_chunks`. Results do not depend on it.
         scheduler: Dask scheduler address; None starts a local cluster of ``jobs`` workers.
+        perturbation: A stress level: every episode runs on its own perturbed plant, drawn
+            from the episode's stream (docs/method.md §12); ``episodes`` then carries each
+            episode's perturbation, and the frame the ``seen_*`` measurements.
+        safety: Count the plant's safety-limit crossings (``violation`` per step,
+            ``violations`` per episode).
 
     Returns:
         The :class:`Rollout`.
@@ -237,7 +292,17 @@ def evaluate(
     from hoflon_cli.parallel import run_chunks
 
     results: list[_ChunkResult] = []
-    calls = [(p, policy, s, ids, None) for p, s, ids in tasks]
+    stress = None
+    if perturbation is not None:
+        definition = None if isinstance(plant, (str, Plant)) else plant
+        bias = None if definition is None or definition.behaviour is None else definition.behaviour.bias
+        resting = np.clip(
+            np.zeros(plant_spec.n_actions) if not bias else np.asarray(bias, dtype=float),
+            plant_spec.action_low,
+            plant_spec.action_high,
+        )
+        stress = (perturbation, resting)
+    calls = [(p, policy, s, ids, None, stress) for p, s, ids in tasks]
     chunk_results = run_chunks(_run_chunk, calls, jobs=jobs, backend=backend, scheduler=scheduler)
     for (_, _, ids), result in zip(tasks, chunk_results, strict=True):
         results.append(result)
@@ -246,8 +311,10 @@ def evaluate(
 
     frames = [r.frame for r in results if r.frame is not None]
     status: dict[int, tuple[str, str]] = {}
+    described: dict[int, dict[str, Any]] = {}
     for r in results:
         status.update(r.status)
+        described.update(r.perturbations)
     frame = pd.concat(frames, ignore_index=True) if frames else pd.DataFrame()
     episodes = pd.DataFrame(
         {
@@ -256,11 +323,20 @@ def evaluate(
             "message": [status[i][1] for i in range(n_episodes)],
         }
     )
+    if len(frame) and safety:
+        frame["violation"] = _violations(sim, frame)
     if len(frame):
         metrics = episode_metrics(frame, plant_spec)
+        if safety:
+            metrics["violations"] = (
+                frame.groupby("run_id", sort=True)["violation"].sum().astype(np.int64).values
+            )
         if "solve_ms" in frame.columns:
             metrics["mean_solve_ms"] = frame.groupby("run_id", sort=True)["solve_ms"].mean().values
         episodes = episodes.merge(metrics, on="run_id", how="left")
+    if described:
+        table = pd.DataFrame([{"run_id": r, **row} for r, row in sorted(described.items())])
+        episodes = episodes.merge(table, on="run_id", how="left")
     metadata = {
         "policy": str(getattr(policy, "name", type(policy).__name__)),
         "plant": plant_spec.id,
@@ -273,4 +349,8 @@ def evaluate(
         "n_not_ok": int(sum(1 for s, _ in status.values() if s != STATUS_OK)),
         "chunks": math.ceil(n_episodes / chunk_size),
     }
+    if perturbation is not None:
+        metadata["perturbation"] = perturbation.to_dict()
+    if safety:
+        metadata["safety_limits"] = sim.safety.describe()
     return Rollout(plant_spec, frame, episodes, metadata)

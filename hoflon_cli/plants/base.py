@@ -20,8 +20,8 @@ draws the first measurement noise.
 from __future__ import annotations
 
 import abc
-from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field, fields
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any
 
 import numpy as np
@@ -34,6 +34,7 @@ __all__ = [
     "Plant",
     "EpisodeBatch",
     "StepResult",
+    "SafetyLimits",
     "ACTION_BOUND_TOLERANCE",
     "params_from_dict",
 ]
@@ -205,6 +206,52 @@ class StepResult:
     """(n,) bool; True once the time limit is reached."""
 
 
+@dataclass(frozen=True)
+class SafetyLimits:
+    """Limits a plant declares as unsafe to cross, counted as violations (docs/method.md §12).
+
+    A violation is one step at which a true measurement is above its ceiling or below its
+    floor, or an applied move exceeds its limit.
+    """
+
+    ceilings: Mapping[str, float] = field(default_factory=dict)
+    """Observation name -> highest safe value, physical units."""
+    floors: Mapping[str, float] = field(default_factory=dict)
+    """Observation name -> lowest safe value, physical units."""
+    move_limits: Mapping[str, float] = field(default_factory=dict)
+    """Action name -> largest safe move per step, physical units."""
+
+    def violations(
+        self, spec: PlantSpec, observations: np.ndarray, actions: np.ndarray
+    ) -> np.ndarray:
+        """(n, K) bool: step k of episode i crosses a limit.
+
+        Args:
+            spec: The plant's spec (names and scaling).
+            observations: (n, K, n_obs) true scaled measurements.
+            actions: (n, K, n_act) applied scaled actions.
+        """
+        out = np.zeros(observations.shape[:2], dtype=bool)
+        for name, high in self.ceilings.items():
+            j = spec.observation_names.index(name)
+            out |= spec.observations[j].to_physical(observations[:, :, j]) > high
+        for name, low in self.floors.items():
+            j = spec.observation_names.index(name)
+            out |= spec.observations[j].to_physical(observations[:, :, j]) < low
+        for name, limit in self.move_limits.items():
+            j = spec.action_names.index(name)
+            move = np.abs(np.diff(actions[:, :, j], axis=1)) * spec.actions[j].scale
+            out[:, 1:] |= move > limit * (1.0 + 1e-9)
+        return out
+
+    def describe(self) -> list[str]:
+        """One phrase per limit, e.g. ``"T <= 360 K"``."""
+        out = [f"{k} <= {v:g}" for k, v in self.ceilings.items()]
+        out += [f"{k} >= {v:g}" for k, v in self.floors.items()]
+        out += [f"|d{k}| <= {v:g} per step" for k, v in self.move_limits.items()]
+        return out
+
+
 def params_from_dict(cls: type, plant: str, values: dict[str, Any] | None) -> Any:
     """Build a frozen params dataclass, naming any unknown key in a one-line PlantError."""
     values = dict(values or {})
@@ -229,9 +276,18 @@ class Plant(abc.ABC):
 
     spec: PlantSpec
     params: Any
+    parameter_groups: tuple[Any, ...] = ()
+    """The :class:`~hoflon_cli.plants.perturb.ParameterGroup` s a stress test may scale."""
+    group_fields: Mapping[str, tuple[str, ...]] = {}
+    """Group name -> fields of ``params`` it multiplies (the default :meth:`perturbed`)."""
+    sensor_spans: tuple[float, ...] = ()
+    """Span of each measurement in scaled units (sensor bias and drift are fractions of it)."""
+    safety: SafetyLimits = SafetyLimits()
+    """What the plant declares unsafe (violations are counted, never enforced here)."""
 
     def __init__(self, params: Any, *, n_steps: int | None = None) -> None:
         self.params = params
+        self.multipliers: dict[str, float] = {}
         self.n_steps = int(self.spec.n_steps if n_steps is None else n_steps)
         if self.n_steps < 1:
             raise PlantError(f"n_steps must be at least 1 (got {self.n_steps})")
@@ -280,6 +336,33 @@ class Plant(abc.ABC):
     def state_to_observation(self, x: np.ndarray) -> np.ndarray:
         """(n, n_obs) noise-free scaled measurement of true states ``x``."""
         return np.array(x, dtype=float)
+
+    def perturbed(self, multipliers: Mapping[str, float]) -> Plant:
+        """This plant with parameter groups scaled (``self`` when every multiplier is 1).
+
+        The default multiplies the ``params`` fields of each group (``group_fields``).
+
+        Raises:
+            PlantError: A group the plant does not declare.
+        """
+        known = {g.name for g in self.parameter_groups}
+        for name in multipliers:
+            if name not in known:
+                raise PlantError(f"plant {self.spec.short} has no parameter group '{name}'")
+        if all(float(m) == 1.0 for m in multipliers.values()):
+            return self
+        values = {}
+        for name, m in multipliers.items():
+            for f in self.group_fields.get(name, ()):
+                values[f] = getattr(self.params, f) * float(m)
+        out = type(self)(replace(self.params, **values), n_steps=self.n_steps)  # type: ignore[call-arg]
+        out.multipliers = {k: float(v) for k, v in multipliers.items()}
+        return out
+
+    @property
+    def model_key(self) -> str:
+        """What identifies this plant's model (params and multipliers), for caches."""
+        return f"{self.spec.id}|{self.params!r}|{sorted(self.multipliers.items())!r}"
 
     # ---- helpers ---------------------------------------------------------------------------
     def check_actions(self, actions: Any, n: int) -> np.ndarray:

@@ -45,13 +45,14 @@ Version History:
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from hoflon_cli.plants.base import Plant, PlantSpec, Signal, params_from_dict
+from hoflon_cli.errors import PlantError
+from hoflon_cli.plants.base import Plant, PlantSpec, SafetyLimits, Signal, params_from_dict
 from hoflon_cli.plants.definition import (
     AuthorsLayout,
     LinearStateSpace,
@@ -60,6 +61,7 @@ from hoflon_cli.plants.definition import (
     ReferenceTable,
 )
 from hoflon_cli.plants.loops import LoopRule
+from hoflon_cli.plants.perturb import ParameterGroup
 from hoflon_cli.plants.reward import ProgressProximityReward
 
 __all__ = [
@@ -144,6 +146,9 @@ GRADES: dict[str, tuple[float, float, float]] = {
 """Paper grades (basis weight g/m2, ash %, moisture %) of Kao (2025)."""
 
 _SETPOINT_D = tuple(float(v) for v in (np.array(GRADES["D"]) - Y_NOMINAL) / Y_NOMINAL)
+
+
+_INPUTS = ("U1", "U2", "U3", "U4")
 
 
 def _input_signal(name: str, desc: str, unit: str, lo: float, hi: float) -> Signal:
@@ -262,9 +267,44 @@ class PaperMachine(Plant):
     """The paper-machine grade change A -> D (see the module docstring)."""
 
     spec = PAPER_SPEC
+    parameter_groups = (
+        *(ParameterGroup(f"gain_{u}", f"gains of input {u} (a column of B)") for u in _INPUTS),
+        ParameterGroup("pole_radius", "radius of every pole of A, as r ** multiplier"),
+    )
+    sensor_spans = (80.0 / 64.0, 20.0 / 7.0, 15.0 / 9.0)
+    """Gauge ranges as relative deviations: basis weight 40–120 g/m2, ash 0–20 %, moisture 0–15 %."""
+    safety = SafetyLimits(
+        move_limits={"U1": 50.0, "U2": 20.0, "U3": 0.2, "U4": 10.0},
+    )
+    """Moves per 30 s sample a stock valve, a filler pump, the steam header and the drive take."""
 
     def __init__(self, params: PaperParams | None = None, *, n_steps: int | None = None) -> None:
         super().__init__(params or PaperParams(), n_steps=n_steps)
+        self.a_matrix = A_MATRIX
+        self.b_matrix = B_MATRIX
+
+    def perturbed(self, multipliers: Mapping[str, float]) -> PaperMachine:
+        """The machine with input gains scaled (columns of B) and pole radii raised to a power.
+
+        ``pole_radius`` m maps every eigenvalue λ of A to λ·|λ|^(m−1): its radius becomes
+        |λ|^m (a stable pole stays stable) and its angle is kept.
+        """
+        known = {g.name for g in self.parameter_groups}
+        for name in multipliers:
+            if name not in known:
+                raise PlantError(f"plant {self.spec.short} has no parameter group '{name}'")
+        if all(float(m) == 1.0 for m in multipliers.values()):
+            return self
+        out = PaperMachine(self.params, n_steps=self.n_steps)
+        gains = np.array([float(multipliers.get(f"gain_{u}", 1.0)) for u in _INPUTS])
+        out.b_matrix = B_MATRIX * gains
+        m = float(multipliers.get("pole_radius", 1.0))
+        if m != 1.0:
+            lam, vec = np.linalg.eig(A_MATRIX)
+            scaled = lam * np.abs(lam) ** (m - 1.0)
+            out.a_matrix = np.real(vec @ np.diag(scaled) @ np.linalg.inv(vec))
+        out.multipliers = {k: float(v) for k, v in multipliers.items()}
+        return out
 
     @classmethod
     def from_dict(cls, values: dict | None = None, *, n_steps: int | None = None) -> PaperMachine:
@@ -291,7 +331,7 @@ class PaperMachine(Plant):
     def transition(self, x: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """``x_{k+1} = A x_k + B (u_phys - U_nom)``."""
         u_phys = U_MIN + 0.5 * (U_MAX - U_MIN) * (actions + 1.0)
-        return _matvec(A_MATRIX, x) + _matvec(B_MATRIX, u_phys - U_NOMINAL)
+        return _matvec(self.a_matrix, x) + _matvec(self.b_matrix, u_phys - U_NOMINAL)
 
     @property
     def reward_function(self) -> ProgressProximityReward:
@@ -332,7 +372,7 @@ def _config_tables() -> dict[str, Any]:
 
 def _linear_model(plant: Plant) -> LinearStateSpace:
     return LinearStateSpace(
-        a=A_MATRIX, b=B_MATRIX, c=C_MATRIX, u_min=U_MIN, u_max=U_MAX,
+        a=getattr(plant, "a_matrix", A_MATRIX), b=getattr(plant, "b_matrix", B_MATRIX), c=C_MATRIX, u_min=U_MIN, u_max=U_MAX,
         u_nominal=U_NOMINAL, y_nominal=Y_NOMINAL,
     )  # fmt: skip
 

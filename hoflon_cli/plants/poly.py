@@ -70,7 +70,7 @@ from typing import Any
 import numpy as np
 
 from hoflon_cli.errors import PlantError
-from hoflon_cli.plants.base import Plant, PlantSpec, Signal, params_from_dict
+from hoflon_cli.plants.base import Plant, PlantSpec, SafetyLimits, Signal, params_from_dict
 from hoflon_cli.plants.definition import (
     AuthorsLayout,
     PIBehaviour,
@@ -78,6 +78,7 @@ from hoflon_cli.plants.definition import (
     ReferenceTable,
 )
 from hoflon_cli.plants.loops import LoopRule
+from hoflon_cli.plants.perturb import ParameterGroup
 from hoflon_cli.plants.reward import ProgressProximityReward
 
 __all__ = [
@@ -564,6 +565,22 @@ class PolyCSTR(Plant):
     """The polymerization CSTR start-up (see the module docstring)."""
 
     spec = POLY_SPEC
+    parameter_groups = tuple(
+        ParameterGroup(name, text)
+        for name, text in (
+            ("a_d", "initiator decomposition pre-exponential factor"),
+            ("a_p", "propagation pre-exponential factor"),
+            ("a_t", "termination pre-exponential factor"),
+            ("heat_of_reaction", "heat of polymerization"),
+            ("ua", "jacket heat-transfer coefficient (fouling)"),
+            ("feed_temperature", "feed temperature"),
+        )
+    )
+    group_fields = {g.name: (g.name,) for g in parameter_groups}
+    sensor_spans = (6.0, 0.1, 1e-4, 1.5, 100.0 / 350.0)
+    """Instrument ranges: M 0–600, I 0–10 kg/m3, R 0–0.01 mol/m3, P 0–150 kg/m3, T 300–400 K."""
+    safety = SafetyLimits(ceilings={"T": 360.0})
+    """The reactor temperature ceiling, just above the logs' highest 359.75 K."""
 
     def __init__(self, params: PolyParams | None = None, *, n_steps: int | None = None) -> None:
         params = params or PolyParams()
