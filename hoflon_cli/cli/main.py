@@ -84,6 +84,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "shadow": ("realplant_cmd", "shadow"),
     "serve": ("live_cmd", "serve"),
     "plant-server": ("live_cmd", "plant_server"),
+    "stress": ("stress_cmd", "stress"),
 }
 """Command name -> (module of ``hoflon_cli.cli``, function). The names never change."""
 

@@ -1,0 +1,272 @@
+"""The stress job: every strategy on the same perturbed episodes, one ``stress`` artifact.
+
+Frozen models in (the lineage rule of :mod:`hoflon_cli.jobs.models`), a perturbation level,
+and the strategies to compare. Each strategy runs the same evaluation episodes through the
+shared closed-loop runner on a :class:`~hoflon_cli.plants.perturb.PerturbedBatch`; episode i
+meets the same perturbed plant whatever the strategy (its perturbation is drawn from its own
+stream). ``hoflon-supervised`` is HOFLON behind the safety supervisor of ``hoflon serve`` (the
+same :class:`~hoflon_cli.control.supervisor.SafetySupervisor`). The oracle plans with each
+episode's perturbed model from its true state: the ceiling of that episode.
+
+The artifact holds ``episodes.parquet`` (one row per strategy and episode: reward, RMSEs,
+violations, the supervisor's fallback share and reasons, and the episode's perturbation),
+``summary.json`` (the figures ``hoflon stress`` prints) and, with ``keep_steps``, every step.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hoflon_cli.errors import HoflonError
+from hoflon_cli.jobs.control import build_policy, control_settings
+from hoflon_cli.jobs.models import ModelChoice, resolve_models
+from hoflon_cli.jobs.store import Commit, ProgressFactory, no_progress
+from hoflon_cli.plants.definition import PlantDefinition
+from hoflon_cli.store import Artifact, ArtifactStore
+
+__all__ = ["STRESS_STRATEGIES", "StressResult", "parse_policies", "stress", "summarize"]
+
+STRESS_STRATEGIES = ("hoflon", "iql", "pi", "oracle", "hoflon-supervised")
+"""What ``hoflon stress --policies`` accepts (``--supervised`` adds the last)."""
+
+DEFAULT_POLICIES = ("hoflon", "iql", "pi", "oracle")
+
+
+@dataclass(frozen=True)
+class StressResult:
+    """A committed stress artifact and its summary."""
+
+    artifact: Artifact
+    summary: dict[str, Any]
+
+
+def parse_policies(text: str | None, supervised: bool) -> list[str]:
+    """Strategies from ``"hoflon,pi"`` (None: all four); ``--supervised`` adds HOFLON behind the
+    supervisor. A one-line HoflonError names an unknown one."""
+    names = list(DEFAULT_POLICIES) if not text else [p.strip() for p in text.split(",")]
+    for name in names:
+        if name not in STRESS_STRATEGIES:
+            raise HoflonError(
+                f"unknown strategy '{name}' in --policies (known: {', '.join(STRESS_STRATEGIES)})"
+            )
+    if supervised and "hoflon-supervised" not in names:
+        names.append("hoflon-supervised")
+    if not names or len(set(names)) != len(names):
+        raise HoflonError("--policies must name each strategy once")
+    return names
+
+
+def _supervised(plant: PlantDefinition, models: ModelChoice, settings: Any, sim: Any) -> Any:
+    """HOFLON behind the supervisor: the plant's move limits, the φ_lat gate, no deadline."""
+    from hoflon_cli.config import load_config
+    from hoflon_cli.control.supervisor import (
+        SafetySupervisor,
+        SupervisedController,
+        SupervisorConfig,
+    )
+    from hoflon_cli.evaluate.shadow import ShadowConfig, phi_threshold
+
+    config = load_config(SupervisorConfig, plant, "supervisor")
+    spec = plant.spec
+    limits = sim.safety.move_limits
+    if limits and not config.move_limit:
+        move = tuple(
+            float(limits[a.name] / a.scale) if a.name in limits else float(a.high - a.low)
+            for a in spec.actions
+        )
+        config = dataclasses.replace(config, move_limit=move)
+    # a simulated plant waits for the decision: its wall time is no fault here
+    config = dataclasses.replace(config, decision_budget_s=float("inf"))
+    from hoflon_cli.control.controller import HoflonController
+    from hoflon_cli.jobs.models import load_critic_and_aae
+
+    critic, aae = load_critic_and_aae(plant, models, manifold_pass=settings.manifold_pass)
+    controller = HoflonController(plant, critic, aae, settings)
+    threshold = config.phi_threshold
+    if threshold is None:
+        gate = ShadowConfig(threshold_percentile=config.phi_percentile)
+        threshold, _ = phi_threshold(aae, settings.phi_space, gate)
+    supervisor = SafetySupervisor(plant, config, phi_threshold=threshold)
+    return SupervisedController(controller, supervisor)
+
+
+def _episode_rows(strategy: str, rollout: Any) -> Any:
+    table = rollout.episodes.copy()
+    frame = rollout.frame
+    if "mode" in frame.columns:
+        by_run = frame.groupby("run_id", sort=True)
+        table["fallback_share"] = (1.0 - by_run["mode"].mean()).values
+        faults = frame[frame["fault"] != ""]
+        counts = faults.groupby("run_id")["fault"].agg(lambda s: s.value_counts().to_dict())
+        table["fallback_reasons"] = [
+            json.dumps(counts.get(int(r), {}), sort_keys=True) for r in table["run_id"]
+        ]
+    table.insert(0, "strategy", strategy)
+    return table
+
+
+def _figures(values: np.ndarray) -> dict[str, float]:
+    return {
+        "median": float(np.median(values)),
+        "mean": float(np.mean(values)),
+        "std": float(np.std(values)),
+        "p10": float(np.percentile(values, 10)),
+        "min": float(np.min(values)),
+    }
+
+
+def summarize(episodes: Any, nominal: dict[str, float] | None = None) -> dict[str, Any]:
+    """Per strategy: reward figures, retained shares against the PI and the oracle on the same
+    episodes (median of per-episode ratios) and against the nominal plant, violations, and the
+    supervisor's fallback share and reasons."""
+    ok = episodes[episodes["status"] == "ok"]
+    reward = ok.pivot(index="run_id", columns="strategy", values="cumulative_reward")
+    out: dict[str, Any] = {}
+    for strategy in episodes["strategy"].unique():
+        rows = ok[ok["strategy"] == strategy]
+        if rows.empty:
+            out[strategy] = {"n_ok": 0}
+            continue
+        entry: dict[str, Any] = {
+            "n_ok": len(rows),
+            "reward": _figures(rows["cumulative_reward"].to_numpy()),
+            "violations": {
+                "episodes": int((rows["violations"] > 0).sum()),
+                "steps": int(rows["violations"].sum()),
+            },
+        }
+        for other in ("pi", "oracle"):
+            if other in reward.columns and other != strategy:
+                pair = reward[[strategy, other]].dropna()
+                entry[f"wins_over_{other}"] = float((pair[strategy] > pair[other]).mean())
+                entry[f"median_minus_{other}"] = float(
+                    pair[strategy].median() - pair[other].median()
+                )
+        if "pi" in reward.columns:
+            entry["below_pi_p10"] = int(
+                (rows["cumulative_reward"] < np.percentile(reward["pi"].dropna(), 10)).sum()
+            )
+        if nominal and strategy in nominal:
+            entry["retained_vs_nominal"] = float(
+                np.median(rows["cumulative_reward"]) / nominal[strategy]
+            )
+        if "fallback_share" in rows.columns and rows["fallback_share"].notna().all():
+            reasons: dict[str, int] = {}
+            for text in rows["fallback_reasons"]:
+                for k, v in json.loads(text).items():
+                    reasons[k] = reasons.get(k, 0) + int(v)
+            entry["fallback"] = {
+                "share": float(rows["fallback_share"].mean()),
+                "episodes": int((rows["fallback_share"] > 0).sum()),
+                "reasons": dict(sorted(reasons.items(), key=lambda kv: -kv[1])),
+            }
+        out[strategy] = entry
+    return out
+
+
+def _nominal_medians(store: ArtifactStore, plant: PlantDefinition) -> dict[str, float]:
+    """The median reward of each strategy's newest nominal rollout in the store, if any."""
+    out: dict[str, float] = {}
+    for art in store.list(kind="rollout", plant=plant.spec.id):
+        strategy = art.extra.get("strategy")
+        cumulative = art.metrics.get("cumulative_reward") or {}
+        if strategy and "median" in cumulative:
+            out[str(strategy)] = float(cumulative["median"])
+    return out
+
+
+def stress(
+    store: ArtifactStore,
+    plant: PlantDefinition,
+    level: str | Path = "medium",
+    *,
+    policies: list[str] | None = None,
+    episodes: int = 100,
+    seed: int = 0,
+    jobs: int = 1,
+    artifact: str = "latest",
+    config_path: Path | None = None,
+    profile: str | None = None,
+    steps: int | None = None,
+    keep_steps: bool = False,
+    tag: str | None = None,
+    progress: ProgressFactory = no_progress,
+) -> StressResult:
+    """Run each strategy on the same ``episodes`` perturbed evaluation episodes; commit them.
+
+    Raises:
+        HoflonError: A bad level or option, missing or mismatched models, a store that cannot
+            take the artifact (all before the episodes).
+    """
+    from hoflon_cli.data.rollout import simulator_for
+    from hoflon_cli.evaluate.closed_loop import evaluate
+    from hoflon_cli.plants.perturb import load_level
+
+    spec = plant.spec
+    chosen = policies or list(DEFAULT_POLICIES)
+    for name, value in (("episodes", episodes), ("jobs", jobs), ("steps", steps)):
+        if value is not None and value < 1:
+            raise HoflonError(f"--{name} must be at least 1, got {value}")
+    drawn = load_level(level)
+    sim = simulator_for(plant, n_steps=steps)
+    commit = Commit(store, "stress", spec.id, tag)
+    agents: dict[str, Any] = {}
+    parents: list[str] = []
+    for strategy in chosen:  # every model resolved and built before the first episode
+        base = "hoflon" if strategy == "hoflon-supervised" else strategy
+        models = resolve_models(store, spec, base, artifact=artifact)
+        settings = control_settings(plant, base, config_path=config_path, profile=profile)
+        if strategy == "hoflon-supervised":
+            agents[strategy] = _supervised(plant, models, settings, sim)
+        else:
+            agents[strategy] = build_policy(plant, strategy, models, settings)
+        parents += [a.id for a in (models.critic, models.aae, models.iql, models.dataset) if a]
+    import pandas as pd
+
+    tables, frames = [], []
+    for strategy, agent in agents.items():
+        with progress(f"{spec.short} {drawn.name}: {strategy}", episodes) as advance:
+            rollout = evaluate(
+                plant, agent, episodes, seed, jobs=jobs, n_steps=steps, progress=advance,
+                perturbation=drawn, safety=True,
+            )  # fmt: skip
+        tables.append(_episode_rows(strategy, rollout))
+        if keep_steps:
+            frames.append(rollout.frame.assign(strategy=strategy))
+    table = pd.concat(tables, ignore_index=True)
+    summary = {
+        "level": drawn.to_dict(),
+        "plant": spec.id,
+        "n_episodes": episodes,
+        "seed": seed,
+        "safety_limits": sim.safety.describe(),
+        "strategies": summarize(table, _nominal_medians(store, plant)),
+    }
+    run_config = {
+        "plant": spec.id,
+        "level": drawn.to_dict(),
+        "policies": chosen,
+        "n_episodes": episodes,
+        "n_steps": steps or spec.n_steps,
+        "seed": seed,
+    }
+
+    def fill(writer: Any) -> None:
+        table.to_parquet(writer.path / "episodes.parquet", index=False)
+        if frames:
+            steps_frame = pd.concat(frames, ignore_index=True)
+            steps_frame.to_parquet(writer.path / "steps.parquet", index=False)
+        (writer.path / "summary.json").write_text(
+            json.dumps(summary, indent=2, allow_nan=False) + "\n", encoding="utf-8"
+        )
+        writer.metrics.update({k: v for k, v in summary["strategies"].items()})
+        writer.extra.update({"level": drawn.name, "policies": chosen})
+
+    art = commit.write(fill, config=run_config, seed=seed, parents=sorted(set(parents)))
+    return StressResult(art, summary)
