@@ -11,6 +11,7 @@ episode's perturbed model from its true state: the ceiling of that episode.
 The artifact holds ``episodes.parquet`` (one row per strategy and episode: reward, RMSEs,
 violations, the supervisor's fallback share and reasons, and the episode's perturbation),
 ``summary.json`` (the figures ``hoflon stress`` prints) and, with ``keep_steps``, every step.
+Wall times are left out, so the same seed gives the same bytes.
 """
 
 from __future__ import annotations
@@ -96,8 +97,12 @@ def _supervised(plant: PlantDefinition, models: ModelChoice, settings: Any, sim:
     return SupervisedController(controller, supervisor)
 
 
+_TIMINGS = ("solve_ms", "mean_solve_ms")
+"""Wall-time columns, left out of the artifact so that the same seed gives the same bytes."""
+
+
 def _episode_rows(strategy: str, rollout: Any) -> Any:
-    table = rollout.episodes.copy()
+    table = rollout.episodes.drop(columns=list(_TIMINGS), errors="ignore")
     frame = rollout.frame
     if "mode" in frame.columns:
         by_run = frame.groupby("run_id", sort=True)
@@ -238,7 +243,8 @@ def stress(
             )  # fmt: skip
         tables.append(_episode_rows(strategy, rollout))
         if keep_steps:
-            frames.append(rollout.frame.assign(strategy=strategy))
+            steps_frame = rollout.frame.drop(columns=list(_TIMINGS), errors="ignore")
+            frames.append(steps_frame.assign(strategy=strategy))
     table = pd.concat(tables, ignore_index=True)
     summary = {
         "level": drawn.to_dict(),

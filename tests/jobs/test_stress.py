@@ -1,0 +1,79 @@
+"""``hoflon stress`` end to end on the toy store: same perturbed episodes, one artifact, errors."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from hoflon_cli.store import ArtifactStore
+
+ARGS = ("--episodes", "2", "--steps", "10", "--profile", "small")
+
+
+def _stress(cli, store, *extra: str, ok: bool = True):
+    return cli(store, "stress", "--plant", "paper", *ARGS, *extra, ok=ok, json=ok)
+
+
+def test_every_strategy_meets_the_same_perturbed_episodes(store, cli) -> None:
+    data = cli.json_out(_stress(cli, store, "--level", "hard", "--supervised", "--keep-steps"))
+    art = ArtifactStore(store).resolve(data["artifact"])
+    episodes = pd.read_parquet(art.path / "episodes.parquet")
+    strategies = ["hoflon", "iql", "pi", "oracle", "hoflon-supervised"]
+    assert list(episodes["strategy"].unique()) == strategies
+    draws = [c for c in episodes.columns if c.startswith(("param_", "bias_", "stuck_"))]
+    assert "param_gain_U1" in draws and "bias_Y1" in draws
+    for _, group in episodes.groupby("run_id"):  # one perturbed plant per episode
+        assert (group[draws].nunique() == 1).all()
+    assert episodes.groupby("strategy").size().tolist() == [2] * 5
+    summary = json.loads((art.path / "summary.json").read_text())
+    assert set(summary["strategies"]) == set(strategies)
+    supervised = summary["strategies"]["hoflon-supervised"]
+    assert 0.0 <= supervised["fallback"]["share"] <= 1.0
+    steps = pd.read_parquet(art.path / "steps.parquet")
+    assert {"seen_Y1", "violation", "strategy"} <= set(steps.columns)
+    assert summary["level"]["name"] == "hard"
+
+
+def test_the_same_seed_gives_the_same_stress_artifact(store, cli) -> None:
+    first = cli.json_out(_stress(cli, store, "--policies", "pi,iql", "--level", "medium"))
+    second = cli.json_out(_stress(cli, store, "--policies", "pi,iql", "--level", "medium"))
+    other = cli.json_out(
+        _stress(cli, store, "--policies", "pi,iql", "--level", "medium", "--seed", "1")
+    )
+    paths = [Path(d["path"]) / "episodes.parquet" for d in (first, second, other)]
+    assert paths[0].read_bytes() == paths[1].read_bytes()
+    assert paths[0].read_bytes() != paths[2].read_bytes()
+    assert first["summary"] == second["summary"]
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (("--level", "extreme"), "unknown stress level 'extreme'"),
+        (("--policies", "hoflon,mpc"), "unknown strategy 'mpc'"),
+        (("--policies", "pi,pi"), "each strategy once"),
+        (("--episodes", "0"), "--episodes must be at least 1"),
+    ],
+)
+def test_bad_input_is_one_line_and_stores_nothing(store, cli, extra, message) -> None:
+    before = len(ArtifactStore(store).list(kind="stress"))
+    result = _stress(cli, store, *extra, ok=False)
+    assert result.exit_code != 0
+    assert message in result.output
+    assert "Traceback" not in result.output
+    assert len(ArtifactStore(store).list(kind="stress")) == before
+
+
+def test_a_level_file_with_an_unknown_key_stores_nothing(store, cli, tmp_path: Path) -> None:
+    level = tmp_path / "mine.toml"
+    level.write_text("[perturbations]\nparameters = 0.1\nsensor_noise = 0.2\n", encoding="utf-8")
+    result = _stress(cli, store, "--level", str(level), ok=False)
+    assert result.exit_code != 0
+    assert "unknown perturbation 'sensor_noise'" in result.output
+    assert ArtifactStore(store).list(kind="stress") == []
+    level.write_text("[perturbations]\nparameters = 0.1\n", encoding="utf-8")
+    data = cli.json_out(_stress(cli, store, "--level", str(level), "--policies", "pi"))
+    assert data["summary"]["level"]["name"] == "mine"
