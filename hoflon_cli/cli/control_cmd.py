@@ -15,7 +15,7 @@ __all__ = ["control"]
 POLICY = typer.Option(
     "hoflon",
     "--policy",
-    help="Strategy: hoflon, iql, pi (historical PI) or oracle (true model and state: the ceiling).",
+    help="Strategy: hoflon, iql, pi (historical PI), oracle (true model and state, keeping the plant's safety limits: the ceiling) or oracle-unconstrained (the same, ignoring them).",
 )
 EPISODES = typer.Option(100, "--episodes", "-n", help="Number of evaluation episodes.")
 EVAL_SEED = typer.Option(

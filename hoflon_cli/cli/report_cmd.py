@@ -19,12 +19,14 @@ _SHORT_HEADERS = {
     "fraction of oracle": "÷ oracle",
 }
 _SHORT_LABELS = {
-    "Oracle (true model; not available on a real plant)": "Oracle*",
+    "Oracle (true model, safety limits kept; not available on a real plant)": "Oracle*",
+    "Oracle ignoring the safety limits": "Oracle*, no limits",
     "Best historical run (run ": "Best hist. (run ",
 }
 _FOOTNOTE = (
     "÷ best: mean reward ÷ the best historical run's; ÷ oracle: ÷ the oracle's mean; "
-    "* true model and state, not available on a real plant. RMSEs to 3 decimals (all digits in "
+    "* true model and state, not available on a real plant; 'no limits': ignoring the plant's "
+    "safety limits. RMSEs to 3 decimals (all digits in "
     "the report files)."
 )
 _TERMINAL_DROPS = ("Σ|Δu|", "episodes")  # in the report files; dropped to fit 100 columns

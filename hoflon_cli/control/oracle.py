@@ -59,6 +59,7 @@ from hoflon_cli.control.planners import (
     PlanResult,
     ShootingPlanner,
     initial_plan,
+    move_limits,
     plan_value,
     shifted_plan,
     window_length,
@@ -107,7 +108,8 @@ def make_planner(
 ) -> ShootingPlanner | CollocationPlanner:
     """The oracle's planner for a simulator ``plant`` (its own model and parameters)."""
     model = _oracle_model(definition, plant)
-    return _planner_class(model)(plant, config, model)
+    limits = plant.safety if config.honour_limits else None
+    return _planner_class(model)(plant, config, model, limits)
 
 
 # ----------------------------------------------------------------------------- the policy
@@ -209,6 +211,10 @@ class OracleController:
         with threadpool_limits(1):  # small matrix products: threads only contend
             results, n_solved, seconds = self._plan_all(plants)
         actions = np.clip(np.stack([r.actions[0] for r in results]), self.low, self.high)
+        if self.config.honour_limits and self._previous is not None:
+            limit = move_limits(self.spec, plants[0].safety)
+            if limit is not None:  # the rate limit a plant's MV blocks would apply
+                actions = np.clip(actions, self._previous - limit, self._previous + limit)
         errors = np.asarray(self.features.errors(observations), dtype=np.float64)
         self.features.advance(errors, self.features.hold_mask(actions))
         self._plans = [r.actions for r in results]
@@ -262,9 +268,7 @@ class OracleController:
         )
 
     @staticmethod
-    def _key(
-        model: str, x: np.ndarray, prev: np.ndarray | None, warm: np.ndarray | None
-    ) -> bytes:
+    def _key(model: str, x: np.ndarray, prev: np.ndarray | None, warm: np.ndarray | None) -> bytes:
         parts = [model.encode(), b"|", np.ascontiguousarray(x, dtype=np.float64).tobytes(), b"|"]
         parts.append(b"-" if prev is None else np.ascontiguousarray(prev).tobytes())
         parts.append(b"|")

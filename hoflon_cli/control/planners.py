@@ -27,6 +27,7 @@ import numpy as np
 
 from hoflon_cli.config import require
 from hoflon_cli.errors import HoflonError
+from hoflon_cli.plants.base import SafetyLimits
 
 if TYPE_CHECKING:
     from hoflon_cli.plants.base import Plant, PlantSpec
@@ -89,6 +90,11 @@ class OracleConfig:
     """IPOPT runs from the best constant candidates on a cold start (CSTR)."""
     dedupe: bool = True
     """Solve episodes with bit-identical planning inputs once (exact; see the module doc)."""
+    honour_limits: bool = True
+    """Keep the plant's safety limits (docs/method.md §12): a ceiling on a measurement is a
+    bound of the NLP's states and a penalty on simulated plans, a move limit a penalty in the
+    shooting objective and a rate limit on the applied action. False: the unconstrained
+    oracle of the paper's comparison (``oracle-unconstrained``)."""
 
     def __post_init__(self) -> None:
         require(self.horizon >= 0, "horizon", self.horizon, ">= 0")
@@ -140,11 +146,19 @@ def _move_term(plant: Plant, a: np.ndarray, a_prev: np.ndarray) -> np.ndarray:
     return -reward.move_penalty(a - a_prev)
 
 
+VIOLATION_PENALTY = 1e6
+"""What a plan loses per step at which it crosses a safety limit the oracle honours."""
+
+MOVE_LIMIT_WEIGHT = 1e5
+"""Weight of the shooting oracle's squared excess over a move limit (scaled units)."""
+
+
 def plan_value(
     plant: Plant,
     x: np.ndarray,
     plans: np.ndarray,
     prev_action: np.ndarray | None,
+    limits: SafetyLimits | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Score candidate plans with the plant's own simulator and reward (noise-free outputs).
 
@@ -154,6 +168,8 @@ def plan_value(
         x: (n_x,) true state x_k.
         plans: (c, n, n_act) candidate windows a_k … a_{k+n−1}.
         prev_action: a_{k−1} (None at k = 0: no move term for a_k).
+        limits: Safety limits the plan must keep: every predicted step that crosses one costs
+            :data:`VIOLATION_PENALTY`.
 
     Returns:
         ``(values, states)``: (c,) window reward J without the constant e_k term, and
@@ -181,6 +197,10 @@ def plan_value(
         still = np.zeros_like(a)
         values = values + plant.reward(metric, prev_metric, still, still)
         prev_metric = metric
+    if limits is not None and (limits.ceilings or limits.floors):
+        observed = plant.state_to_observation(states.reshape(c * n, -1)).reshape(c, n, -1)
+        crossed = limits.violations(plant.spec, observed, plans)
+        values = values - VIOLATION_PENALTY * crossed.sum(axis=1)
     return values, states
 
 
@@ -202,6 +222,15 @@ def _move_weights(plant: Plant) -> np.ndarray:
     if reward.has_moves:
         weights[:] = reward.move_weights  # one weight broadcasts to every action
     return weights
+
+
+def move_limits(spec: PlantSpec, limits: SafetyLimits) -> np.ndarray | None:
+    """(n_act,) each action's move limit per step in scaled units (inf where none), or None."""
+    if not limits.move_limits:
+        return None
+    return np.array(
+        [limits.move_limits.get(a.name, np.inf) / a.scale for a in spec.actions], dtype=float
+    )
 
 
 def initial_plan(spec: PlantSpec, config: OracleConfig) -> np.ndarray:
@@ -227,9 +256,17 @@ class ShootingPlanner:
     label = "oracle: full-horizon shooting, exact gradients + L-BFGS-B"
     """How a rollout's manifest names the solver."""
 
-    def __init__(self, plant: Plant, config: OracleConfig, model: LinearStateSpace) -> None:
+    def __init__(
+        self,
+        plant: Plant,
+        config: OracleConfig,
+        model: LinearStateSpace,
+        limits: SafetyLimits | None = None,
+    ) -> None:
         self.plant = plant
         self.config = config
+        self.limits = limits or SafetyLimits()
+        self.move_limit = move_limits(plant.spec, self.limits)
         self.n_steps = plant.n_steps
         self.low, self.high = plant.spec.action_low, plant.spec.action_high
         self.setpoint = np.asarray(plant.spec.setpoint, dtype=np.float64)
@@ -288,6 +325,17 @@ class ShootingPlanner:
             g_move = 2.0 * self.move * du
             g_move[:-1] -= 2.0 * self.move * du[1:]
             grad = grad + g_move.reshape(-1)
+        if self.move_limit is not None:  # a smooth penalty on moves beyond their limits
+            a = a_flat.reshape(n, self.n_u)
+            ref = np.vstack([a[:1] if prev is None else prev[None, :], a[:-1]])
+            du = a - ref
+            excess = np.maximum(np.abs(du) - self.move_limit, 0.0)
+            cost += MOVE_LIMIT_WEIGHT * float(np.sum(excess * excess))
+            g_lim = 2.0 * MOVE_LIMIT_WEIGHT * excess * np.sign(du)
+            if prev is None:
+                g_lim[0] = 0.0
+            g_lim[:-1] -= g_lim[1:]
+            grad = grad + g_lim.reshape(-1)
         return float(cost), grad
 
     def plan(
@@ -362,10 +410,15 @@ class CollocationPlanner:
     label = "oracle: NMPC, Radau collocation (CasADi) + IPOPT"
     """How a rollout's manifest names the solver."""
 
-    def __init__(self, plant: Plant, config: OracleConfig, model: Any) -> None:
+    def __init__(
+        self, plant: Plant, config: OracleConfig, model: Any, limits: SafetyLimits | None = None
+    ) -> None:
         self.plant = plant
         self.config = config
-        self.model = model
+        self.limits = limits or SafetyLimits()
+        self.model = (
+            model.bounded(self.limits) if self.limits.ceilings or self.limits.floors else model
+        )
         self.n_steps = plant.n_steps
         self.low, self.high = plant.spec.action_low, plant.spec.action_high
         self.setpoint = tuple(float(v) for v in plant.spec.setpoint)
@@ -553,7 +606,7 @@ class CollocationPlanner:
         block_of = nlp["block_of"]
         blocked = np.array([start[int(np.argmax(block_of == b))] for b in block_of])
         candidates = np.concatenate([np.stack([start, blocked]), self._constant_plans(n)])
-        values, states = plan_value(self.plant, x, candidates, prev)
+        values, states = plan_value(self.plant, x, candidates, prev, self.limits)
         order = [1]  # the blocked warm (or initial) plan first
         constants = 2 + np.argsort(-values[2:], kind="stable")
         if cold:
@@ -562,7 +615,7 @@ class CollocationPlanner:
             order.append(int(constants[0]))
         continuation = cold or cfg.continuation_every_step
         solved = [self._ipopt(nlp, x, candidates[i], states[i], prev, continuation) for i in order]
-        solved_values, _ = plan_value(self.plant, x, np.stack(solved), prev)
+        solved_values, _ = plan_value(self.plant, x, np.stack(solved), prev, self.limits)
         best = int(np.argmax(solved_values))
         best_start = int(np.argmax(values[:2]))
         if cold or solved_values[best] >= values[best_start]:

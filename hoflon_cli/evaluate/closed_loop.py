@@ -295,7 +295,11 @@ def evaluate(
     stress = None
     if perturbation is not None:
         definition = None if isinstance(plant, (str, Plant)) else plant
-        bias = None if definition is None or definition.behaviour is None else definition.behaviour.bias
+        bias = (
+            None
+            if definition is None or definition.behaviour is None
+            else definition.behaviour.bias
+        )
         resting = np.clip(
             np.zeros(plant_spec.n_actions) if not bias else np.asarray(bias, dtype=float),
             plant_spec.action_low,

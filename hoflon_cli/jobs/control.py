@@ -21,8 +21,11 @@ from hoflon_cli.store import Artifact, ArtifactStore
 
 __all__ = ["STRATEGIES", "ControlResult", "control", "build_policy", "control_settings"]
 
-STRATEGIES = ("hoflon", "iql", "pi", "oracle")
+STRATEGIES = ("hoflon", "iql", "pi", "oracle", "oracle-unconstrained")
 """What ``hoflon control --policy`` runs."""
+
+ORACLES = ("oracle", "oracle-unconstrained")
+"""The true-model oracle keeping the plant's safety limits, and the one that ignores them."""
 
 
 @dataclass(frozen=True)
@@ -49,10 +52,13 @@ def control_settings(
     from hoflon_cli.config import load_config
     from hoflon_cli.control.config import ControlConfig
 
-    if strategy == "oracle":  # its own table; it has no learned models and no --solver
+    if strategy in ORACLES:  # its own table; it has no learned models and no --solver
         from hoflon_cli.control.oracle import OracleConfig
 
-        return load_config(OracleConfig, plant, "oracle", path=config_path, profile=profile)
+        settings = load_config(OracleConfig, plant, "oracle", path=config_path, profile=profile)
+        if strategy == "oracle-unconstrained":
+            settings = dataclasses.replace(settings, honour_limits=False)
+        return settings
     settings = load_config(ControlConfig, plant, "control", path=config_path, profile=profile)
     if solver is not None:
         settings = dataclasses.replace(settings, solver=solver)
@@ -61,10 +67,12 @@ def control_settings(
 
 def build_policy(plant: PlantDefinition, strategy: str, models: ModelChoice, settings: Any) -> Any:
     """The lockstep policy of a strategy with its frozen models."""
-    if strategy == "oracle":
+    if strategy in ORACLES:
         from hoflon_cli.control.oracle import OracleController
 
-        return OracleController(plant, settings)
+        agent = OracleController(plant, settings)
+        agent.name = strategy
+        return agent
     if strategy == "pi":
         from hoflon_cli.policies.pi import PIPolicy
 
@@ -132,7 +140,9 @@ def control(
 
     spec = plant.spec
     if strategy not in STRATEGIES:
-        raise HoflonError(f"unknown --policy {strategy!r} (choose hoflon, iql, pi or oracle)")
+        raise HoflonError(
+            f"unknown --policy {strategy!r} (choose hoflon, iql, pi, oracle or oracle-unconstrained)"
+        )
     _check_counts(episodes=episodes, jobs=jobs, steps=steps)
     check_backend(backend, scheduler)
     settings = control_settings(
@@ -146,7 +156,7 @@ def control(
     with progress(f"{spec.short}: {strategy} episodes", episodes) as advance:
         rollout = evaluate(
             plant, agent, episodes, seed, jobs=jobs, n_steps=steps, progress=advance,
-            backend=backend, scheduler=scheduler,
+            backend=backend, scheduler=scheduler, safety=True,
         )  # fmt: skip
     summary = rollout.summary()
     metrics: dict[str, Any] = {
@@ -155,11 +165,17 @@ def control(
         **{k: v.to_dict() for k, v in summary.get("metrics", {}).items()},
         "best": summary.get("best"),
     }
+    if "violations" in rollout.episodes.columns:
+        done = rollout.episodes[rollout.episodes["status"] == "ok"]
+        metrics["violations"] = {
+            "episodes": int((done["violations"] > 0).sum()),
+            "steps": int(done["violations"].sum()),
+        }
     solve = _solve_stats(rollout.frame)
     if solve is not None:
         metrics["solve_ms"] = solve
     solver_name = settings.solver if strategy == "hoflon" else None
-    if strategy == "oracle":
+    if strategy in ORACLES:
         from hoflon_cli.control.oracle import solver_name as oracle_solver
 
         solver_name = oracle_solver(plant)
@@ -171,7 +187,8 @@ def control(
         "seed": seed,
         "jobs": jobs,
         "solver": solver_name,
-        "control": config_to_dict(settings) if strategy in ("hoflon", "oracle") else None,
+        "control": config_to_dict(settings) if strategy in ("hoflon", *ORACLES) else None,
+        "safety_limits": rollout.metadata.get("safety_limits", []),
     }
     historical = models.dataset.metrics
 

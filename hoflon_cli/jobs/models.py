@@ -23,6 +23,7 @@ NEEDED: dict[str, tuple[str, ...]] = {
     "iql": ("iql",),
     "pi": (),
     "oracle": (),
+    "oracle-unconstrained": (),
 }
 """The model kinds each strategy needs."""
 

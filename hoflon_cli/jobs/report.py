@@ -9,6 +9,7 @@ leaves the store unchanged.
 
 from __future__ import annotations
 
+import json
 from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -194,7 +195,36 @@ def gather_inputs(
         models=models,
         selection="explicit" if rollout_refs else "newest per strategy",
         warnings=tuple(warnings),
+        stress=_select_stress(store, spec),
     )
+
+
+def _select_stress(store: ArtifactStore, spec: PlantSpec) -> tuple[Artifact, ...]:
+    """The newest stress artifact of each level (verified)."""
+    newest: dict[str, Artifact] = {}
+    for artifact in store.list(kind="stress", plant=spec.id):
+        level = str(artifact.extra.get("level", ""))
+        if level not in newest or artifact.version > newest[level].version:
+            newest[level] = artifact
+    return tuple(store.resolve(a.id, kind="stress") for a in newest.values())
+
+
+def load_stress(
+    artifacts: Sequence[Artifact],
+) -> list[tuple[Artifact, dict[str, Any], pd.DataFrame]]:
+    """Each stress artifact with its ``summary.json`` and ``episodes.parquet``.
+
+    Raises:
+        ArtifactError: an unreadable payload.
+    """
+    out = []
+    for artifact in artifacts:
+        try:
+            summary = json.loads(artifact.file("summary.json").read_text(encoding="utf-8"))
+        except (OSError, ValueError) as err:
+            raise ArtifactError(f"cannot read summary.json of {artifact.id} ({err})") from None
+        out.append((artifact, summary, _read_parquet(artifact, "episodes.parquet")))
+    return out
 
 
 def _read_parquet(artifact: Artifact, name: str) -> pd.DataFrame:
@@ -261,8 +291,12 @@ def report(
     }
     written: dict[str, Any] = {}
 
+    stress = load_stress(inputs.stress)
+
     def fill(writer: Any) -> None:
-        summary = write_report(writer.path, inputs, historical, rollouts, _model_figures(inputs))
+        summary = write_report(
+            writer.path, inputs, historical, rollouts, _model_figures(inputs), stress
+        )
         writer.metrics.update(report_metrics(summary))
         writer.extra.update({"figures": [f["file"] for f in summary["figures"]]})
         written["summary"] = summary

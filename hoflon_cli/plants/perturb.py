@@ -340,10 +340,7 @@ class PerturbedBatch:
     def observe(self) -> np.ndarray:
         """Measure y_k (true) and return what the controller sees of it."""
         true = np.concatenate(
-            [
-                p.measure(self.x[i : i + 1], [self.rngs[i]])
-                for i, p in enumerate(self.plants)
-            ]
+            [p.measure(self.x[i : i + 1], [self.rngs[i]]) for i, p in enumerate(self.plants)]
         )
         self.true_observation = true
         self._measured.append(true)

@@ -642,8 +642,25 @@ class CSTRCollocation:
     nlp_high = np.array([np.inf, np.inf, np.inf, np.inf, 15.0])
     """Upper bounds of the collocation states."""
 
+    bound_margin = 0.1
+    """K kept inside a temperature ceiling at the collocation points (the simulated trajectory
+    between them may overshoot them slightly)."""
+
     def __init__(self, params: PolyParams) -> None:
         self.params = params
+
+    def bounded(self, limits: SafetyLimits) -> CSTRCollocation:
+        """The model with the plant's temperature ceiling/floor as bounds of the NLP's T."""
+        out = CSTRCollocation(self.params)
+        out.nlp_low, out.nlp_high = self.nlp_low.copy(), self.nlp_high.copy()
+        shift, scale = self.nlp_shift[4], self.nlp_scale[4]
+        if "T" in limits.ceilings:
+            high = (limits.ceilings["T"] - self.bound_margin - shift) / scale
+            out.nlp_high[4] = min(out.nlp_high[4], high)
+        if "T" in limits.floors:
+            low = (limits.floors["T"] + self.bound_margin - shift) / scale
+            out.nlp_low[4] = max(out.nlp_low[4], low)
+        return out
 
     def to_nlp(self, xs: np.ndarray) -> np.ndarray:
         """Scaled simulator states (..., 5) -> NLP states."""

@@ -19,6 +19,7 @@ import pandas as pd
 from hoflon_cli.evaluate.metrics import REWARD, episode_metrics
 from hoflon_cli.report import figures as fig
 from hoflon_cli.report.document import render_html, render_markdown
+from hoflon_cli.report.robustness import robustness_summary, write_robustness_figure
 from hoflon_cli.report.summary import (
     MODEL_FIGURES,
     REPORT_HTML,
@@ -28,7 +29,7 @@ from hoflon_cli.report.summary import (
     RolloutData,
     build_summary,
 )
-from hoflon_cli.report.tables import finite_episodes
+from hoflon_cli.report.tables import STRATEGY_LABELS, finite_episodes
 
 __all__ = ["make_figures", "write_report", "report_metrics"]
 
@@ -156,6 +157,7 @@ def write_report(
     historical: pd.DataFrame,
     rollouts: Sequence[RolloutData],
     model_figures: dict[str, tuple[str, Path]] | None = None,
+    stress: Sequence[tuple[Any, dict[str, Any], pd.DataFrame]] = (),
 ) -> dict[str, Any]:
     """Write ``summary.json``, ``report.md``, ``report.html`` and the figures into ``directory``.
 
@@ -165,6 +167,7 @@ def write_report(
         historical: The dataset frame (validated, dataset columns).
         rollouts: The rollouts' episodes, in display order.
         model_figures: Diagnostic figures of the models to copy (see :func:`make_figures`).
+        stress: (artifact, summary, episodes) of each stress level (the robustness section).
 
     Returns:
         The summary (the content of ``summary.json``).
@@ -174,6 +177,12 @@ def write_report(
     summary["figures"] = make_figures(
         inputs, historical, rollouts, summary, directory, model_figures
     )
+    summary["robustness"] = robustness_summary(stress)
+    frames = [(entry["level"], next(e for a, _, e in stress if a.id == entry["artifact"]))
+              for entry in summary["robustness"]]  # fmt: skip
+    figure = write_robustness_figure(directory, frames, STRATEGY_LABELS, fig.STRATEGY_COLORS)
+    if figure is not None:
+        summary["figures"].append(figure)
     (directory / SUMMARY_JSON).write_text(
         json.dumps(summary, indent=2, allow_nan=False) + "\n", encoding="utf-8"
     )

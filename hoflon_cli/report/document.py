@@ -12,8 +12,15 @@ import html
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from hoflon_cli.report.robustness import robustness_blocks
 from hoflon_cli.report.summary import DIAGNOSTIC_LABELS
-from hoflon_cli.report.tables import comparison_cells, html_table, markdown_table, paper_cells
+from hoflon_cli.report.tables import (
+    STRATEGY_LABELS,
+    comparison_cells,
+    html_table,
+    markdown_table,
+    paper_cells,
+)
 
 if TYPE_CHECKING:
     from hoflon_cli.plants.base import PlantSpec
@@ -73,8 +80,10 @@ def report_document(summary: dict[str, Any], spec: PlantSpec) -> tuple[str, list
             (
                 "p",
                 "The oracle is model predictive control with the simulator's true model and "
-                "true state, maximizing the noise-free reward of its predicted trajectory; it is "
-                "the ceiling of this comparison and not available on a real plant. 'fraction of "
+                "true state, maximizing the noise-free reward of its predicted trajectory while "
+                "keeping the plant's safety limits; it is the ceiling of this comparison and not "
+                "available on a real plant. 'Oracle ignoring the safety limits' is the same "
+                "without them (the paper's ceiling, which no plant would allow). 'fraction of "
                 "oracle' divides a strategy's mean cumulative reward (for the best historical "
                 "run: its reward) by the oracle's mean "
                 f"({summary['oracle_reward_mean']:.1f}).",
@@ -86,6 +95,7 @@ def report_document(summary: dict[str, Any], spec: PlantSpec) -> tuple[str, list
         blocks.append(("table", headers, cells))
         if summary["paper"]["note"]:
             blocks.append(("note", summary["paper"]["note"]))
+    blocks += robustness_blocks(summary.get("robustness") or [], STRATEGY_LABELS)
     if summary["figures"]:
         blocks.append(("h", 2, "Figures"))
         for figure in summary["figures"]:

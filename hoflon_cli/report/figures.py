@@ -61,10 +61,12 @@ STRATEGY_COLORS: dict[str, str] = {
     "hoflon": "tab:blue",
     "pi": "tab:green",
     "oracle": "tab:red",
+    "oracle-unconstrained": "tab:pink",
+    "hoflon-supervised": "tab:purple",
 }
 """One colour per strategy, shared by every figure of a report."""
 
-_EXTRA_COLORS = ("tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan")
+_EXTRA_COLORS = ("tab:brown", "tab:olive", "tab:cyan", "tab:gray")
 
 
 def strategy_color(strategy: str, index: int = 0) -> str:

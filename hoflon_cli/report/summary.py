@@ -146,6 +146,8 @@ class ReportInputs:
     models: dict[str, tuple[Artifact, ...]] = field(default_factory=dict)
     selection: str = "newest per strategy"
     warnings: tuple[str, ...] = ()
+    stress: tuple[Artifact, ...] = ()
+    """The newest stress artifact of each level (the robustness section), if any."""
 
     @property
     def spec(self) -> PlantSpec:
@@ -159,6 +161,8 @@ class ReportInputs:
         for kind in MODEL_KINDS:
             for artifact in self.models.get(kind, ()):
                 out.setdefault(artifact.id, artifact)
+        for artifact in self.stress:
+            out.setdefault(artifact.id, artifact)
         for artifact in self.rollouts:
             out.setdefault(artifact.id, artifact)
         return list(out.values())
@@ -186,8 +190,14 @@ class RolloutData:
 
 
 def rollout_strategy(artifact: Artifact) -> str:
-    """The strategy a rollout evaluated (``config.strategy``, else ``extra.strategy``)."""
+    """The strategy a rollout evaluated (``config.strategy``, else ``extra.strategy``).
+
+    An oracle rollout written before the oracle kept the plant's safety limits (its config has
+    no ``safety_limits``) is the unconstrained oracle.
+    """
     strategy = artifact.config.get("strategy") or artifact.extra.get("strategy")
+    if strategy == "oracle" and "safety_limits" not in artifact.config:
+        return "oracle-unconstrained"
     return str(strategy) if strategy else "unknown"
 
 

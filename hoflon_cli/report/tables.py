@@ -48,9 +48,10 @@ __all__ = [
     "html_table",
 ]
 
-STRATEGY_ORDER = ("historical", "iql", "hoflon", "pi", "oracle")
+STRATEGY_ORDER = ("historical", "iql", "hoflon", "pi", "oracle", "oracle-unconstrained")
 """Display order of the strategies (the paper's: Historical, IQL, HOFLON), the PI loop, then the
-true-model oracle (the ceiling)."""
+true-model oracle (the ceiling, keeping the plant's safety limits) and the oracle that ignores
+them."""
 
 ORACLE = "oracle"
 """Strategy name of the true-model oracle (``hoflon control --policy oracle``)."""
@@ -60,7 +61,9 @@ STRATEGY_LABELS = {
     "iql": "IQL",
     "hoflon": "HOFLON",
     "pi": "PI closed-loop",
-    ORACLE: "Oracle (true model; not available on a real plant)",
+    ORACLE: "Oracle (true model, safety limits kept; not available on a real plant)",
+    "oracle-unconstrained": "Oracle ignoring the safety limits",
+    "hoflon-supervised": "HOFLON behind the supervisor",
 }
 """Display name of each strategy."""
 

@@ -97,7 +97,7 @@ def test_the_planner_follows_from_the_definitions_model() -> None:
 
 def test_paper_gradient_is_exact_and_objective_is_the_plant_reward() -> None:
     plant = PAPER_PLANT.make_simulator(move_penalty=0.3)
-    planner = make_planner(PAPER_PLANT, plant, OracleConfig())
+    planner = make_planner(PAPER_PLANT, plant, OracleConfig(honour_limits=False))
     assert isinstance(planner, ShootingPlanner)
     rng = np.random.default_rng(3)
     x = rng.uniform(-0.1, 0.1, 10)
@@ -119,6 +119,59 @@ def test_paper_gradient_is_exact_and_objective_is_the_plant_reward() -> None:
     np.testing.assert_allclose(grad, numeric, rtol=1e-6, atol=1e-6)
     value, _ = plan_value(plant, x, a.reshape(1, n, 4), prev)
     assert value[0] == pytest.approx(-cost, rel=1e-10)
+
+
+def test_paper_move_limit_penalty_has_an_exact_gradient_and_counts_only_the_excess() -> None:
+    plant = PAPER_PLANT.make_simulator()
+    free = make_planner(PAPER_PLANT, plant, OracleConfig(honour_limits=False))
+    kept = make_planner(PAPER_PLANT, plant, OracleConfig())
+    limit = kept.move_limit
+    np.testing.assert_allclose(limit, [50 / 150, 20 / 100, 0.2 / 1.0, 10 / 100])
+    rng = np.random.default_rng(5)
+    x = rng.uniform(-0.1, 0.1, 10)
+    n, prev = 5, np.array([0.0, 0.0, 0.0, 0.5])
+    base = (kept.free[:n] @ x + kept.offset[:n]).reshape(-1)
+    small = np.tile(prev, (n, 1)) + 0.5 * limit * rng.uniform(-1, 1, (n, 4)).cumsum(axis=0) / n
+    a = small.reshape(-1)  # every move inside its limit: no penalty at all
+    assert kept.objective(a, base, n, 0.2, prev)[0] == free.objective(a, base, n, 0.2, prev)[0]
+    a = rng.uniform(-1, 1, 4 * n)  # large moves: the penalty is the squared excess
+    cost, grad = kept.objective(a, base, n, 0.2, prev)
+    du = np.diff(np.vstack([prev, a.reshape(n, 4)]), axis=0)
+    excess = np.maximum(np.abs(du) - limit, 0.0)
+    assert cost - free.objective(a, base, n, 0.2, prev)[0] == pytest.approx(
+        1e5 * np.sum(excess**2), rel=1e-12
+    )
+    eps = 1e-7
+    numeric = np.array(
+        [
+            (
+                kept.objective(a + eps * e, base, n, 0.2, prev)[0]
+                - kept.objective(a - eps * e, base, n, 0.2, prev)[0]
+            )
+            / (2 * eps)
+            for e in np.eye(4 * n)
+        ]
+    )
+    np.testing.assert_allclose(grad, numeric, rtol=1e-5, atol=1e-2)
+
+
+def test_the_paper_oracle_keeps_its_move_limits_and_the_unconstrained_one_does_not() -> None:
+    from hoflon_cli.evaluate.closed_loop import evaluate
+
+    kept = evaluate(PAPER_PLANT, OracleController(PAPER_PLANT, OracleConfig()), 2, 0, safety=True)
+    free = evaluate(
+        PAPER_PLANT,
+        OracleController(PAPER_PLANT, OracleConfig(honour_limits=False)),
+        2,
+        0,
+        safety=True,
+    )
+    assert (kept.episodes["violations"] == 0).all()
+    assert (free.episodes["violations"] > 0).all()
+    moves = np.abs(
+        np.diff(kept.frame[["U1", "U2", "U3", "U4"]].to_numpy().reshape(2, -1, 4), axis=1)
+    )
+    assert (moves <= np.array([50 / 150, 0.2, 0.2, 0.1]) + 1e-12).all()
 
 
 def test_poly_collocation_rhs_matches_the_plant() -> None:
@@ -146,7 +199,8 @@ def test_paper_plan_matches_brute_force_on_a_short_window(near: bool) -> None:
     if near:  # a state whose outputs sit inside the proximity bump: an interior optimum
         planner = make_planner(PAPER_PLANT, PAPER_PLANT.make_simulator(), OracleConfig())
         x = np.linalg.lstsq(planner.free[0], np.asarray(PAPER.setpoint) - planner.offset[0])[0]
-    planner = make_planner(PAPER_PLANT, plant, OracleConfig(sigma_continuation=(1.0,)))
+    config = OracleConfig(sigma_continuation=(1.0,), honour_limits=False)
+    planner = make_planner(PAPER_PLANT, plant, config)
     result = planner.plan(x, 0, None, None)
     assert result.actions.shape == (2, 4)
     assert np.all(result.actions >= -1) and np.all(result.actions <= 1)
@@ -162,7 +216,9 @@ def test_poly_plan_matches_brute_force_on_a_short_window(near: bool) -> None:
     plant = POLY_PLANT.make_simulator(n_steps=3)
     x = near_setpoint_poly_state(plant) if near else plant.initial_state([None])[0]
     prev = np.array(POLY_APPROACH[-1]) if near else None
-    config = OracleConfig(horizon=2, free_steps=2, sigma_continuation=(0.3, 0.1), tol=1e-9)
+    config = OracleConfig(
+        horizon=2, free_steps=2, sigma_continuation=(0.3, 0.1), tol=1e-9, honour_limits=False
+    )
     result = make_planner(POLY_PLANT, plant, config).plan(x, 0, prev, None)
     assert result.actions.shape == (2, 2)
     assert np.all(result.actions >= 0) and np.all(result.actions <= 1)
@@ -171,6 +227,23 @@ def test_poly_plan_matches_brute_force_on_a_short_window(near: bool) -> None:
     assert mine[0] == pytest.approx(result.value, rel=1e-12)
     # the collocation model differs slightly from the plant's integrator: allow 0.05 reward
     assert mine[0] >= grid_values.max() - 0.05
+
+
+def test_the_poly_ceiling_bounds_the_nlp_and_costs_a_plan_that_crosses_it() -> None:
+    plant = POLY_PLANT.make_simulator(n_steps=4)
+    kept = make_planner(POLY_PLANT, plant, OracleConfig())
+    free = make_planner(POLY_PLANT, plant, OracleConfig(honour_limits=False))
+    assert kept.model.nlp_high[4] == pytest.approx((360.0 - 0.1 - 350.0) / 10.0)
+    assert free.model.nlp_high[4] == 15.0
+    x = plant.initial_state([None])[0]
+    hot = np.tile([1.0, 1.0], (1, 4, 1))  # full initiator, hot coolant: the reactor overheats
+    cool = np.tile([0.0, 0.2], (1, 4, 1))
+    free_values, states = plan_value(plant, x, np.concatenate([hot, cool]), None)
+    kept_values, _ = plan_value(plant, x, np.concatenate([hot, cool]), None, plant.safety)
+    hot_steps = int((states[0, :, 4] * 350.0 > 360.0).sum())
+    assert hot_steps > 0 and (states[1, :, 4] * 350.0 <= 360.0).all()
+    assert free_values[0] - kept_values[0] == pytest.approx(1e6 * hot_steps)
+    assert kept_values[1] == free_values[1]
 
 
 # ----------------------------------------------------------------------- closed loop, policy
@@ -235,7 +308,9 @@ def test_cli_oracle_rollout_and_report_fraction(store, cli) -> None:
     }
     report = build_report(store, PAPER_PLANT)
     rows = {row["strategy"]: row for row in report.summary["table"]}
-    assert rows["oracle"]["label"].startswith("Oracle (true model; not available")
+    assert rows["oracle"]["label"].startswith(
+        "Oracle (true model, safety limits kept; not available"
+    )
     assert rows["oracle"][FRACTION_OF_ORACLE] == pytest.approx(1.0)
     assert rows["pi"][FRACTION_OF_ORACLE] == pytest.approx(means["pi"] / means["oracle"])
     best = report.summary["best_historical"]
