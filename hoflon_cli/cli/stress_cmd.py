@@ -30,6 +30,13 @@ SUPERVISED = typer.Option(
 EPISODES = typer.Option(100, "--episodes", "-n", help="Number of perturbed evaluation episodes.")
 EVAL_SEED = typer.Option(0, "--seed", help="Evaluation root seed (the perturbations follow it).")
 STEPS = typer.Option(None, "--steps", help="Episode length [default: the plant's horizon].")
+ORACLE_EPISODES = typer.Option(
+    None,
+    "--oracle-episodes",
+    help="Run the oracle on the first N episodes only (its ceiling is costly on the CSTR, where "
+    "every perturbed episode needs its own plans) [default: all].",
+    show_default=False,
+)
 KEEP_STEPS = typer.Option(False, "--keep-steps", help="Also store every step of every episode.")
 
 
@@ -47,6 +54,7 @@ def stress(
     profile: str = options.PROFILE,
     steps: int = STEPS,
     keep_steps: bool = KEEP_STEPS,
+    oracle_episodes: int = ORACLE_EPISODES,
     tag: str = options.TAG,
 ) -> None:
     """Run the frozen strategies on the same perturbed episodes and store a stress artifact.
@@ -61,7 +69,7 @@ def stress(
     result = run(
         open_store(ctx), definition, level, policies=chosen, episodes=episodes, seed=seed,
         jobs=jobs, artifact=artifact, config_path=config, profile=profile, steps=steps,
-        keep_steps=keep_steps, tag=tag, progress=progress,
+        keep_steps=keep_steps, oracle_episodes=oracle_episodes, tag=tag, progress=progress,
     )  # fmt: skip
     art = result.artifact
     data = {"artifact": art.id, "path": str(art.path), "summary": result.summary}
@@ -107,4 +115,7 @@ def _render(summary: dict[str, Any], artifact: str) -> None:
     console.print(table)
     limits = ", ".join(summary["safety_limits"]) or "none declared"
     console.print(f"safety limits: {limits}")
+    n_oracle = summary.get("oracle_episodes", 0)
+    if 0 < n_oracle < summary["n_episodes"]:
+        console.print(f"the oracle ran on the first {n_oracle} episodes; its columns compare those")
     console.print(f"stored {artifact}")

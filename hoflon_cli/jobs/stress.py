@@ -200,6 +200,7 @@ def stress(
     profile: str | None = None,
     steps: int | None = None,
     keep_steps: bool = False,
+    oracle_episodes: int | None = None,
     tag: str | None = None,
     progress: ProgressFactory = no_progress,
 ) -> StressResult:
@@ -215,7 +216,9 @@ def stress(
 
     spec = plant.spec
     chosen = policies or list(DEFAULT_POLICIES)
-    for name, value in (("episodes", episodes), ("jobs", jobs), ("steps", steps)):
+    counts = (("episodes", episodes), ("jobs", jobs), ("steps", steps),
+              ("oracle-episodes", oracle_episodes))  # fmt: skip
+    for name, value in counts:
         if value is not None and value < 1:
             raise HoflonError(f"--{name} must be at least 1, got {value}")
     drawn = load_level(level)
@@ -236,9 +239,12 @@ def stress(
 
     tables, frames = [], []
     for strategy, agent in agents.items():
-        with progress(f"{spec.short} {drawn.name}: {strategy}", episodes) as advance:
+        count = episodes
+        if strategy == "oracle" and oracle_episodes is not None:
+            count = min(episodes, oracle_episodes)  # the first ones: the same perturbed plants
+        with progress(f"{spec.short} {drawn.name}: {strategy}", count) as advance:
             rollout = evaluate(
-                plant, agent, episodes, seed, jobs=jobs, n_steps=steps, progress=advance,
+                plant, agent, count, seed, jobs=jobs, n_steps=steps, progress=advance,
                 perturbation=drawn, safety=True,
             )  # fmt: skip
         tables.append(_episode_rows(strategy, rollout))
@@ -250,6 +256,7 @@ def stress(
         "level": drawn.to_dict(),
         "plant": spec.id,
         "n_episodes": episodes,
+        "oracle_episodes": min(episodes, oracle_episodes or episodes) if "oracle" in chosen else 0,
         "seed": seed,
         "safety_limits": sim.safety.describe(),
         "strategies": summarize(table, _nominal_medians(store, plant)),
@@ -261,6 +268,7 @@ def stress(
         "n_episodes": episodes,
         "n_steps": steps or spec.n_steps,
         "seed": seed,
+        "oracle_episodes": oracle_episodes,
     }
 
     def fill(writer: Any) -> None:

@@ -76,6 +76,7 @@ def robustness_summary(stress: Sequence[tuple[Any, dict[str, Any], pd.DataFrame]
                 "level": summary["level"]["name"],
                 "artifact": artifact.id,
                 "n_episodes": summary["n_episodes"],
+                "oracle_episodes": summary.get("oracle_episodes", 0),
                 "perturbation": summary["level"],
                 "safety_limits": summary.get("safety_limits", []),
                 "strategies": {s: strategies[s] for s in ordered},
@@ -127,7 +128,13 @@ def robustness_blocks(robustness: list[dict], labels: dict[str, str]) -> list[tu
                 f"{level['stuck_steps']} / {level['dropped_steps']} steps, range loss "
                 f"{100 * level['range_loss']:.0f} %, delays {level['measurement_delay']} "
                 f"(measurement) and {level['action_delay']} (action) samples. Safety limits: "
-                f"{', '.join(entry['safety_limits']) or 'none declared'}.",
+                f"{', '.join(entry['safety_limits']) or 'none declared'}."
+                + (
+                    f" The oracle ran on the first {entry['oracle_episodes']} episodes; "
+                    "'÷ oracle' compares those."
+                    if 0 < entry["oracle_episodes"] < entry["n_episodes"]
+                    else ""
+                ),
             )
         )
         rows = []
