@@ -18,7 +18,7 @@ import pandas as pd
 
 __all__ = ["LEVEL_ORDER", "robustness_summary", "robustness_blocks", "robustness_figure"]
 
-LEVEL_ORDER = ("easy", "medium", "hard")
+LEVEL_ORDER = ("nominal", "easy", "medium", "hard")
 """Display order of the shipped levels (custom levels follow, by name)."""
 
 _STRATEGY_ORDER = ("hoflon", "hoflon-supervised", "iql", "pi", "oracle")
