@@ -11,7 +11,7 @@ SMOKE_STORE ?= .smoke-store
 LINT_PATHS := hoflon_cli tests benchmarks examples
 
 .DEFAULT_GOAL := help
-.PHONY: help setup test lint format typecheck smoke reproduce reproduce-plant bench robustness clean
+.PHONY: help setup test lint format typecheck smoke reproduce reproduce-plant stress bench robustness clean
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  %-10s %s\n", $$1, $$2}'
@@ -41,7 +41,7 @@ test: setup lint  ## lint, then the test suite
 	$(PY) -m pytest
 
 # The pipeline for one plant: $(1) plant, $(2) store, $(3) runs, $(4) episodes, $(5) extra training flags,
-# $(6) jobs.
+# $(6) jobs, $(7) non-empty: also the oracle that ignores the plant's safety limits.
 define pipeline
 	$(HOFLON) --store $(2) generate-data --plant $(1) --runs $(3) --seed 0 --jobs $(6)
 	$(HOFLON) --store $(2) train-critic --plant $(1) --seed 0 $(5)
@@ -51,6 +51,7 @@ define pipeline
 	$(HOFLON) --store $(2) control --plant $(1) --policy iql --episodes $(4) --seed 0 --jobs $(6)
 	$(HOFLON) --store $(2) control --plant $(1) --policy hoflon --episodes $(4) --seed 0 --jobs $(6) $(5)
 	$(HOFLON) --store $(2) control --plant $(1) --policy oracle --episodes $(4) --seed 0 --jobs $(6) $(5)
+	$(if $(7),$(HOFLON) --store $(2) control --plant $(1) --policy oracle-unconstrained --episodes $(4) --seed 0 --jobs $(6) $(5))
 	$(HOFLON) --store $(2) report --plant $(1)
 endef
 
@@ -68,7 +69,13 @@ reproduce: setup  ## both plants at the paper's scale (100 runs, 100 episodes), 
 	$(HOFLON) --store $(STORE) store list --kind report
 
 reproduce-plant: setup
-	$(call pipeline,$(PLANT),$(STORE),100,100,,2)
+	$(call pipeline,$(PLANT),$(STORE),100,100,,2,unconstrained)
+
+stress: setup  ## after `make reproduce`: every strategy on drifted, faulty plants (medium, hard), then the reports
+	$(PY) benchmarks/bench_stress.py --store $(STORE) --plants paper --levels medium hard --supervised
+	$(PY) benchmarks/bench_stress.py --store $(STORE) --plants poly --levels medium hard --supervised --oracle-episodes 10
+	$(HOFLON) --store $(STORE) report --plant paper
+	$(HOFLON) --store $(STORE) report --plant poly
 
 bench: setup  ## run every benchmark in benchmarks/ (each prints JSON)
 	@set -e; for b in benchmarks/bench_*.py; do echo "== $$b" >&2; $(PY) $$b; done

@@ -6,7 +6,9 @@ start to its end). The baseline, in the same run, is the same strategies on the 
 (level ``nominal``: the same episode loop with nothing perturbed) over ``--baseline-episodes``
 episodes; ``ratio_per_episode`` is the stress run's wall time per episode divided by the
 baseline's. The stress artifacts are committed to the store (a report then shows them), and the
-summary's medians are printed beside the times.
+summary's medians are printed beside the times. Without ``--store`` the models are made here
+first, in a temporary store (20 runs, the ``small`` training profile: the times are the episode
+loop's, the rewards mean little).
 
 Usage::
 
@@ -64,9 +66,23 @@ def _run(store: Any, plant: Any, level: str, episodes: int, args: Any) -> dict[s
     }
 
 
+def _train_small(root: Path, plants: list[str]) -> None:
+    from hoflon_cli.jobs.data import generate
+    from hoflon_cli.jobs.plants import resolve_plant
+    from hoflon_cli.jobs.store import open_store
+    from hoflon_cli.jobs.train import train
+
+    store = open_store(root)
+    for name in plants:
+        plant = resolve_plant(name)
+        generate(store, plant, runs=20, seed=0)
+        for kind in ("critic", "aae", "iql"):
+            train(store, plant, kind, profile="small", seed=0)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--store", type=Path, required=True)
+    parser.add_argument("--store", type=Path, default=None)
     parser.add_argument("--plants", nargs="+", default=["paper", "poly"])
     parser.add_argument("--levels", nargs="+", default=["medium", "hard"])
     parser.add_argument("--episodes", type=int, default=100)
@@ -81,6 +97,13 @@ def main() -> int:
     from hoflon_cli.jobs.plants import resolve_plant
     from hoflon_cli.jobs.store import open_store
 
+    scratch = None
+    if args.store is None:
+        import tempfile
+
+        scratch = tempfile.TemporaryDirectory(prefix="bench_stress_")
+        args.store = Path(scratch.name)
+        _train_small(args.store, args.plants)
     store = open_store(args.store)
     out: dict[str, Any] = {"episodes": args.episodes, "jobs": args.jobs, "plants": {}}
     for name in args.plants:
@@ -94,6 +117,7 @@ def main() -> int:
             entry["levels"][level] = run
         out["plants"][name] = entry
     out["load_average"] = list(os.getloadavg())
+    out["models"] = "trained here (small)" if scratch is not None else str(args.store)
     json.dump(out, sys.stdout, indent=2)
     sys.stdout.write("\n")
     return 0
