@@ -11,7 +11,7 @@ SMOKE_STORE ?= .smoke-store
 LINT_PATHS := hoflon_cli tests benchmarks examples
 
 .DEFAULT_GOAL := help
-.PHONY: help setup test lint format typecheck smoke reproduce reproduce-plant stress bench robustness clean
+.PHONY: help setup test lint format typecheck smoke reproduce reproduce-poly reproduce-paper reproduce-plant stress bench robustness clean
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  %-10s %s\n", $$1, $$2}'
@@ -61,12 +61,16 @@ smoke: setup  ## the whole pipeline at toy scale in a throw-away store (used by 
 	$(call pipeline,paper,$(SMOKE_STORE),6,2,--profile small,1)
 	$(HOFLON) --store $(SMOKE_STORE) store verify
 
-reproduce: setup  ## both plants at the paper's scale (100 runs, 100 episodes), ending with both reports
+reproduce: setup  ## both plants at the paper's scale (100 runs, 100 episodes), side by side, ending with both reports
 	@start=$$(date +%s); \
-	$(MAKE) --no-print-directory reproduce-plant PLANT=poly && \
-	$(MAKE) --no-print-directory reproduce-plant PLANT=paper && \
+	$(MAKE) --no-print-directory -j2 --output-sync=target reproduce-poly reproduce-paper && \
 	echo "make reproduce: done in $$(( $$(date +%s) - start )) s" >&2 && \
 	$(HOFLON) --store $(STORE) store list --kind report
+
+# One plant's pipeline; the two plants are independent and run side by side (their training steps
+# use one core each). `make reproduce-plant PLANT=poly` runs one alone.
+reproduce-poly reproduce-paper: reproduce-%: setup
+	$(call pipeline,$*,$(STORE),100,100,,2,unconstrained)
 
 reproduce-plant: setup
 	$(call pipeline,$(PLANT),$(STORE),100,100,,2,unconstrained)

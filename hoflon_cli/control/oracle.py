@@ -57,13 +57,13 @@ from hoflon_cli.control.planners import (
     CollocationPlanner,
     OracleConfig,
     PlanResult,
-    ShootingPlanner,
     initial_plan,
     move_limits,
     plan_value,
     shifted_plan,
     window_length,
 )
+from hoflon_cli.control.shooting import ShootingPlanner
 from hoflon_cli.errors import PlantError
 
 if TYPE_CHECKING:
