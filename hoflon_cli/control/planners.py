@@ -150,8 +150,11 @@ def _move_term(plant: Plant, a: np.ndarray, a_prev: np.ndarray) -> np.ndarray:
 VIOLATION_PENALTY = 1e6
 """What a plan loses per step at which it crosses a safety limit the oracle honours."""
 
-MOVE_LIMIT_WEIGHT = 1e5
-"""Weight of the shooting oracle's squared excess over a move limit (scaled units)."""
+MOVE_LIMIT_WEIGHT = 1e3
+"""Weight of the shooting oracle's squared excess over a move limit (scaled units). Chosen on 4
+validation episodes of the paper machine (``benchmarks/bench_oracle_limits.py``): 1e3 and 1e5
+keep every limit with the same reward (2 136.7), 1e3 in 6.8 s instead of 11.4 s; the rate limit
+alone (weight 0) keeps them at 1 936.1; ignoring them gives 2 148.4 with 8 crossings per episode."""
 
 
 def plan_value(

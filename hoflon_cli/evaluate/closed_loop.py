@@ -155,6 +155,7 @@ def _simulate(
     run_ids: Sequence[int],
     n_steps: int | None,
     stress: tuple[PerturbationLevel, np.ndarray] | None = None,
+    safety: bool = False,
 ) -> _ChunkResult:
     from hoflon_cli.data.rollout import run_episodes
 
@@ -169,6 +170,12 @@ def _simulate(
     frame = trajectories.to_pandas(run_ids)
     for name, values in _log_columns(policy, n, k).items():
         frame[name] = values
+    if safety:  # on the true states (a noisy reading above a limit is no crossing)
+        states = trajectories.states
+        true = plant.state_to_observation(states.reshape(n * k, -1)).reshape(n, k, -1)
+        frame["violation"] = plant.safety.violations(
+            trajectories.spec, true, trajectories.actions
+        ).reshape(-1)
     finite = (
         np.isfinite(trajectories.observations).all(axis=(1, 2))
         & np.isfinite(trajectories.actions).all(axis=(1, 2))
@@ -194,36 +201,25 @@ def _run_chunk(
     run_ids: Sequence[int],
     n_steps: int | None,
     stress: tuple[PerturbationLevel, np.ndarray] | None = None,
+    safety: bool = False,
 ) -> _ChunkResult:
     """One lockstep batch; on a simulator fault, the episodes one by one."""
     import pandas as pd
 
     try:
-        return _simulate(plant, policy, seeds, run_ids, n_steps, stress)
+        return _simulate(plant, policy, seeds, run_ids, n_steps, stress, safety)
     except PlantError as err:
         if len(seeds) == 1:
             return _ChunkResult(None, {int(run_ids[0]): (STATUS_FAILED, str(err))})
     frames, status, described = [], {}, {}
     for s, r in zip(seeds, run_ids, strict=True):
-        result = _run_chunk(plant, policy, [s], [r], n_steps, stress)
+        result = _run_chunk(plant, policy, [s], [r], n_steps, stress, safety)
         status.update(result.status)
         described.update(result.perturbations)
         if result.frame is not None:
             frames.append(result.frame)
     frame = pd.concat(frames, ignore_index=True) if frames else None
     return _ChunkResult(frame, status, described)
-
-
-def _violations(sim: Plant, frame: pd.DataFrame) -> np.ndarray:
-    """Per step, whether the episode crossed one of the plant's safety limits (frame order)."""
-    spec = sim.spec
-    runs = frame["run_id"].to_numpy()
-    n_steps = int(frame.groupby("run_id").size().iloc[0])
-    n = len(frame) // n_steps
-    obs = frame[list(spec.observation_names)].to_numpy().reshape(n, n_steps, -1)
-    act = frame[list(spec.action_names)].to_numpy().reshape(n, n_steps, -1)
-    assert (runs.reshape(n, n_steps) == runs.reshape(n, n_steps)[:, :1]).all()
-    return sim.safety.violations(spec, obs, act).reshape(-1)
 
 
 def evaluate(
@@ -264,8 +260,8 @@ def evaluate(
         perturbation: A stress level: every episode runs on its own perturbed plant, drawn
             from the episode's stream (docs/method.md §12); ``episodes`` then carries each
             episode's perturbation, and the frame the ``seen_*`` measurements.
-        safety: Count the plant's safety-limit crossings (``violation`` per step,
-            ``violations`` per episode).
+        safety: Count the plant's safety-limit crossings of the true state and the applied
+            actions (``violation`` per step, ``violations`` per episode).
 
     Returns:
         The :class:`Rollout`.
@@ -306,7 +302,7 @@ def evaluate(
             plant_spec.action_high,
         )
         stress = (perturbation, resting)
-    calls = [(p, policy, s, ids, None, stress) for p, s, ids in tasks]
+    calls = [(p, policy, s, ids, None, stress, safety) for p, s, ids in tasks]
     chunk_results = run_chunks(_run_chunk, calls, jobs=jobs, backend=backend, scheduler=scheduler)
     for (_, _, ids), result in zip(tasks, chunk_results, strict=True):
         results.append(result)
@@ -327,8 +323,6 @@ def evaluate(
             "message": [status[i][1] for i in range(n_episodes)],
         }
     )
-    if len(frame) and safety:
-        frame["violation"] = _violations(sim, frame)
     if len(frame):
         metrics = episode_metrics(frame, plant_spec)
         if safety:

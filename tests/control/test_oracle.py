@@ -25,7 +25,7 @@ from hoflon_cli.control.oracle import (
     solver_name,
     window_length,
 )
-from hoflon_cli.control.planners import _blocks
+from hoflon_cli.control.planners import MOVE_LIMIT_WEIGHT, _blocks
 from hoflon_cli.data.rollout import run_episodes
 from hoflon_cli.errors import ConfigError, PlantError
 from hoflon_cli.evaluate.closed_loop import evaluate
@@ -139,7 +139,7 @@ def test_paper_move_limit_penalty_has_an_exact_gradient_and_counts_only_the_exce
     du = np.diff(np.vstack([prev, a.reshape(n, 4)]), axis=0)
     excess = np.maximum(np.abs(du) - limit, 0.0)
     assert cost - free.objective(a, base, n, 0.2, prev)[0] == pytest.approx(
-        1e5 * np.sum(excess**2), rel=1e-12
+        MOVE_LIMIT_WEIGHT * np.sum(excess**2), rel=1e-12
     )
     eps = 1e-7
     numeric = np.array(

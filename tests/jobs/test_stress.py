@@ -77,3 +77,21 @@ def test_a_level_file_with_an_unknown_key_stores_nothing(store, cli, tmp_path: P
     level.write_text("[perturbations]\nparameters = 0.1\n", encoding="utf-8")
     data = cli.json_out(_stress(cli, store, "--level", str(level), "--policies", "pi"))
     assert data["summary"]["level"]["name"] == "mine"
+
+
+def test_the_report_shows_the_newest_stress_run_of_each_level(store, cli) -> None:
+    _stress(cli, store, "--level", "easy", "--policies", "pi,iql")
+    _stress(cli, store, "--level", "medium", "--policies", "pi")
+    newest = cli.json_out(_stress(cli, store, "--level", "medium", "--policies", "pi,iql"))
+    cli(store, "control", "--plant", "paper", "--policy", "pi", *ARGS)
+    data = cli.json_out(cli(store, "report", "--plant", "paper", json=True))
+    art = ArtifactStore(store).resolve(data["artifact"])
+    summary = json.loads((art.path / "summary.json").read_text())
+    levels = [entry["level"] for entry in summary["robustness"]]
+    assert levels == ["easy", "medium"]
+    assert summary["robustness"][1]["artifact"] == newest["artifact"]
+    assert {"wins_over_pi", "median_minus_pi"} <= set(summary["robustness"][1]["strategies"]["iql"])
+    assert "robustness.png" in art.files
+    text = (art.path / "report.md").read_text()
+    assert "## Robustness" in text and "### Level medium" in text
+    assert newest["artifact"] in art.parents
