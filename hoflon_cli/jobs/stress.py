@@ -211,7 +211,7 @@ def stress(
             take the artifact (all before the episodes).
     """
     from hoflon_cli.data.rollout import simulator_for
-    from hoflon_cli.evaluate.closed_loop import evaluate
+    from hoflon_cli.evaluate.closed_loop import DEFAULT_CHUNK_SIZE, evaluate
     from hoflon_cli.plants.perturb import load_level
 
     spec = plant.spec
@@ -242,10 +242,13 @@ def stress(
         count = episodes
         if strategy == "oracle" and oracle_episodes is not None:
             count = min(episodes, oracle_episodes)  # the first ones: the same perturbed plants
+        # every perturbed episode needs its own plans: the oracle's episodes go to the workers one
+        # by one (an episode's numbers do not depend on its chunk)
+        chunk = 1 if strategy == "oracle" else DEFAULT_CHUNK_SIZE
         with progress(f"{spec.short} {drawn.name}: {strategy}", count) as advance:
             rollout = evaluate(
                 plant, agent, count, seed, jobs=jobs, n_steps=steps, progress=advance,
-                perturbation=drawn, safety=True,
+                perturbation=drawn, safety=True, chunk_size=chunk,
             )  # fmt: skip
         tables.append(_episode_rows(strategy, rollout))
         if keep_steps:
