@@ -118,4 +118,9 @@ def _render(summary: dict[str, Any], artifact: str) -> None:
     n_oracle = summary.get("oracle_episodes", 0)
     if 0 < n_oracle < summary["n_episodes"]:
         console.print(f"the oracle ran on the first {n_oracle} episodes; its columns compare those")
+    from hoflon_cli.jobs.stress import describe_losses
+
+    losses = describe_losses(summary.get("losses") or {})
+    if losses:
+        console.print(losses)
     console.print(f"stored {artifact}")

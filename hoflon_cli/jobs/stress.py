@@ -31,7 +31,15 @@ from hoflon_cli.jobs.store import Commit, ProgressFactory, no_progress
 from hoflon_cli.plants.definition import PlantDefinition
 from hoflon_cli.store import Artifact, ArtifactStore
 
-__all__ = ["STRESS_STRATEGIES", "StressResult", "parse_policies", "stress", "summarize"]
+__all__ = [
+    "STRESS_STRATEGIES",
+    "StressResult",
+    "parse_policies",
+    "stress",
+    "summarize",
+    "loss_causes",
+    "describe_losses",
+]
 
 STRESS_STRATEGIES = ("hoflon", "iql", "pi", "oracle", "hoflon-supervised")
 """What ``hoflon stress --policies`` accepts (``--supervised`` adds the last)."""
@@ -175,6 +183,83 @@ def summarize(episodes: Any, nominal: dict[str, float] | None = None) -> dict[st
     return out
 
 
+_DRAWS = ("param_", "bias_", "drift_", "stuck_", "dropped")
+
+
+def loss_causes(episodes: Any, strategy: str = "hoflon", against: str = "pi") -> dict[str, Any]:
+    """Where ``strategy`` loses to ``against`` on the same episodes, and what those episodes share.
+
+    For every perturbation column (and the range-loss actuator), the losing episodes' mean is
+    compared with all episodes' in units of the column's spread; the largest come first. With
+    the supervised run, it says how often the supervisor's φ_lat gate ("far-off") fired in the
+    losing episodes, and what share of their steps ran on the fallback.
+    """
+    ok = episodes[episodes["status"] == "ok"]
+    reward = ok.pivot(index="run_id", columns="strategy", values="cumulative_reward")
+    if strategy not in reward.columns or against not in reward.columns:
+        return {}
+    pair = reward[[strategy, against]].dropna()
+    losing = pair.index[pair[strategy] < pair[against]]
+    draws = ok[ok["strategy"] == against].set_index("run_id").loc[pair.index]
+    shifts = []
+    for column in draws.columns:
+        if not column.startswith(_DRAWS):
+            continue
+        values = draws[column].astype(float)
+        spread = float(values.std())
+        if spread > 0 and len(losing):
+            shift = (float(values.loc[losing].mean()) - float(values.mean())) / spread
+            shifts.append({"column": column, "shift_in_std": round(shift, 3)})
+    shifts.sort(key=lambda item: -abs(item["shift_in_std"]))
+    out: dict[str, Any] = {
+        "strategy": strategy,
+        "against": against,
+        "n_episodes": len(pair),
+        "losing_episodes": [int(r) for r in losing],
+        "loss_median": float((pair[against] - pair[strategy]).loc[losing].median())
+        if len(losing)
+        else 0.0,
+        "perturbations": shifts[:6],
+    }
+    if "range_loss_actuator" in draws.columns and len(losing):
+        lost = draws["range_loss_actuator"]
+        out["range_loss_actuator"] = {
+            "losing": lost.loc[losing].value_counts().to_dict(),
+            "all": lost.value_counts().to_dict(),
+        }
+    supervised = ok[ok["strategy"] == "hoflon-supervised"].set_index("run_id")
+    if len(supervised) and len(losing):
+        rows = supervised.loc[supervised.index.intersection(losing)]
+        gate = [json.loads(t).get("far-off", 0) > 0 for t in rows["fallback_reasons"]]
+        out["supervised_on_losing"] = {
+            "far_off_fired": float(np.mean(gate)) if gate else 0.0,
+            "fallback_share": float(rows["fallback_share"].mean()),
+            "reward_median": float(rows["cumulative_reward"].median()),
+        }
+    return out
+
+
+def describe_losses(losses: dict[str, Any]) -> str:
+    """One sentence on where HOFLON loses to the PI and why (empty without a comparison)."""
+    if not losses:
+        return ""
+    n, lost = losses["n_episodes"], len(losses["losing_episodes"])
+    text = f"{losses['strategy']} loses to {losses['against']} on {lost} of {n} episodes"
+    if not lost:
+        return text + "."
+    top = ", ".join(
+        f"{p['column']} {p['shift_in_std']:+.1f} sd" for p in losses["perturbations"][:3]
+    )
+    text += f" (median loss {losses['loss_median']:.1f}); what they share: {top or 'nothing'}"
+    sup = losses.get("supervised_on_losing")
+    if sup:
+        text += (
+            f"; behind the supervisor the φ_lat gate fired in {100 * sup['far_off_fired']:.0f} % "
+            f"of them, {100 * sup['fallback_share']:.0f} % of their steps ran on the PI"
+        )
+    return text + "."
+
+
 def _nominal_medians(store: ArtifactStore, plant: PlantDefinition) -> dict[str, float]:
     """The median reward of each strategy's newest nominal rollout in the store, if any."""
     out: dict[str, float] = {}
@@ -263,6 +348,7 @@ def stress(
         "seed": seed,
         "safety_limits": sim.safety.describe(),
         "strategies": summarize(table, _nominal_medians(store, plant)),
+        "losses": loss_causes(table),
     }
     run_config = {
         "plant": spec.id,

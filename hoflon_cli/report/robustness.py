@@ -80,6 +80,7 @@ def robustness_summary(stress: Sequence[tuple[Any, dict[str, Any], pd.DataFrame]
                 "perturbation": summary["level"],
                 "safety_limits": summary.get("safety_limits", []),
                 "strategies": {s: strategies[s] for s in ordered},
+                "losses": summary.get("losses") or {},
             }
         )
     return out
@@ -162,7 +163,32 @@ def robustness_blocks(robustness: list[dict], labels: dict[str, str]) -> list[tu
                 ]
             )
         blocks.append(("table", headers, rows))
+        losses = _losses_text(entry.get("losses") or {})
+        if losses:
+            blocks.append(("p", losses))
     return blocks
+
+
+def _losses_text(losses: dict[str, Any]) -> str:
+    """Where HOFLON lost to the PI (the perturbations those episodes share, the gate)."""
+    if not losses or not losses.get("losing_episodes"):
+        return ""
+    top = ", ".join(
+        f"{p['column']} ({p['shift_in_std']:+.1f} standard deviations from all episodes' mean)"
+        for p in losses["perturbations"][:3]
+    )
+    text = (
+        f"HOFLON lost to the PI on {len(losses['losing_episodes'])} of {losses['n_episodes']} "
+        f"episodes (median loss {losses['loss_median']:.1f}). Those episodes stand out by {top}."
+    )
+    sup = losses.get("supervised_on_losing")
+    if sup:
+        text += (
+            f" Behind the supervisor, its φ_lat gate fired in {100 * sup['far_off_fired']:.0f} % "
+            f"of them and {100 * sup['fallback_share']:.0f} % of their steps ran on the PI "
+            f"(median reward {sup['reward_median']:.1f})."
+        )
+    return text
 
 
 def robustness_figure(

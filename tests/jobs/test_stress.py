@@ -95,3 +95,33 @@ def test_the_report_shows_the_newest_stress_run_of_each_level(store, cli) -> Non
     text = (art.path / "report.md").read_text()
     assert "## Robustness" in text and "### Level medium" in text
     assert newest["artifact"] in art.parents
+
+
+def test_loss_causes_name_the_perturbation_the_losing_episodes_share() -> None:
+    from hoflon_cli.jobs.stress import describe_losses, loss_causes
+
+    rows = []
+    for run in range(10):
+        hot = run < 3  # episodes 0-2: a large gain drift, where HOFLON loses
+        for strategy, reward in (("pi", 100.0), ("hoflon", 80.0 if hot else 150.0)):
+            rows.append(
+                {
+                    "strategy": strategy, "run_id": run, "status": "ok",
+                    "cumulative_reward": reward, "param_gain_U1": 1.25 if hot else 1.0,
+                    "bias_Y1": 0.01 * (run % 2), "range_loss_actuator": "U1",
+                }
+            )  # fmt: skip
+        rows.append(
+            {
+                "strategy": "hoflon-supervised", "run_id": run, "status": "ok",
+                "cumulative_reward": 100.0, "fallback_share": 0.5 if hot else 0.0,
+                "fallback_reasons": json.dumps({"far-off": 3} if hot else {}),
+            }
+        )  # fmt: skip
+    losses = loss_causes(pd.DataFrame(rows))
+    assert losses["losing_episodes"] == [0, 1, 2]
+    assert losses["loss_median"] == 20.0
+    assert losses["perturbations"][0]["column"] == "param_gain_U1"
+    assert losses["perturbations"][0]["shift_in_std"] > 1.0
+    assert losses["supervised_on_losing"]["far_off_fired"] == 1.0
+    assert "3 of 10 episodes" in describe_losses(losses)
