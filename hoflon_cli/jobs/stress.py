@@ -261,13 +261,27 @@ def describe_losses(losses: dict[str, Any]) -> str:
 
 
 def _nominal_medians(store: ArtifactStore, plant: PlantDefinition) -> dict[str, float]:
-    """The median reward of each strategy's newest nominal rollout in the store, if any."""
-    out: dict[str, float] = {}
+    """The median reward of each strategy's newest nominal rollout in the store (``hoflon
+    control``), if any; the supervised run is compared with HOFLON's."""
+    import pandas as pd
+
+    from hoflon_cli.report.summary import rollout_strategy
+
+    newest: dict[str, Artifact] = {}
     for art in store.list(kind="rollout", plant=plant.spec.id):
-        strategy = art.extra.get("strategy")
-        cumulative = art.metrics.get("cumulative_reward") or {}
-        if strategy and "median" in cumulative:
-            out[str(strategy)] = float(cumulative["median"])
+        strategy = rollout_strategy(art)
+        if strategy not in newest or art.version > newest[strategy].version:
+            newest[strategy] = art
+    out: dict[str, float] = {}
+    for strategy, art in newest.items():
+        if "episodes.parquet" not in art.files:
+            continue
+        table = pd.read_parquet(art.path / "episodes.parquet")
+        rewards = table.loc[table["status"] == "ok", "cumulative_reward"]
+        if len(rewards):
+            out[strategy] = float(rewards.median())
+    if "hoflon" in out:  # the supervised run's nominal plant is HOFLON's
+        out.setdefault("hoflon-supervised", out["hoflon"])
     return out
 
 
