@@ -173,8 +173,9 @@ def _simulate(
     if safety:  # on the true states (a noisy reading above a limit is no crossing)
         states = trajectories.states
         true = plant.state_to_observation(states.reshape(n * k, -1)).reshape(n, k, -1)
+        first = None if drawn is None else np.array([1 + p.action_delay for p in drawn])
         frame["violation"] = plant.safety.violations(
-            trajectories.spec, true, trajectories.actions
+            trajectories.spec, true, trajectories.actions, first_move=first
         ).reshape(-1)
     finite = (
         np.isfinite(trajectories.observations).all(axis=(1, 2))

@@ -222,7 +222,11 @@ class SafetyLimits:
     """Action name -> largest safe move per step, physical units."""
 
     def violations(
-        self, spec: PlantSpec, observations: np.ndarray, actions: np.ndarray
+        self,
+        spec: PlantSpec,
+        observations: np.ndarray,
+        actions: np.ndarray,
+        first_move: np.ndarray | None = None,
     ) -> np.ndarray:
         """(n, K) bool: step k of episode i crosses a limit.
 
@@ -230,6 +234,10 @@ class SafetyLimits:
             spec: The plant's spec (names and scaling).
             observations: (n, K, n_obs) true scaled measurements.
             actions: (n, K, n_act) applied scaled actions.
+            first_move: (n,) the first step whose move counts (default 1, the move from the
+                episode's first action; with an action delay of d samples, 1 + d: the move
+                from the resting MVs to the first delayed command is the controller's first
+                move, which is not counted without a delay either).
         """
         out = np.zeros(observations.shape[:2], dtype=bool)
         for name, high in self.ceilings.items():
@@ -238,10 +246,13 @@ class SafetyLimits:
         for name, low in self.floors.items():
             j = spec.observation_names.index(name)
             out |= spec.observations[j].to_physical(observations[:, :, j]) < low
+        counted = np.ones(out.shape, dtype=bool)
+        if first_move is not None:
+            counted = np.arange(out.shape[1])[None, :] >= np.asarray(first_move)[:, None]
         for name, limit in self.move_limits.items():
             j = spec.action_names.index(name)
             move = np.abs(np.diff(actions[:, :, j], axis=1)) * spec.actions[j].scale
-            out[:, 1:] |= move > limit * (1.0 + 1e-9)
+            out[:, 1:] |= (move > limit * (1.0 + 1e-9)) & counted[:, 1:]
         return out
 
     def describe(self) -> list[str]:

@@ -219,3 +219,15 @@ def test_safety_limits_count_each_crossing() -> None:
     act[0, 2, 0] = act[0, 1, 0] + 51.0 / 150.0  # then 51 L/min: a violation
     flags = paper.safety.violations(paper.spec, np.zeros((1, 3, 3)), act)
     assert flags.tolist() == [[False, False, True]]
+
+
+def test_with_an_action_delay_the_first_delayed_move_is_not_a_violation() -> None:
+    paper = PAPER.make_simulator()
+    act = np.zeros((2, 4, 4))
+    act[:, 2:, 0] = 0.9  # the first command arrives at step 2, a big move from the resting MVs
+    act[1, 3, 0] = 0.0  # then a big move back in episode 1
+    flags = paper.safety.violations(
+        paper.spec, np.zeros((2, 4, 3)), act, first_move=np.array([3, 3])
+    )
+    assert flags.tolist() == [[False] * 4, [False, False, False, True]]
+    assert paper.safety.violations(paper.spec, np.zeros((2, 4, 3)), act)[:, 2].all()
