@@ -98,6 +98,13 @@ def _render_footer(result: Any) -> None:
             f"solve time per step: mean {s['mean']:.2f} ms, median {s['median']:.2f} ms, "
             f"max {s['max']:.2f} ms"
         )
+    limits = result.artifact.config.get("safety_limits") or []
+    if limits and "violations" in metrics:
+        v = metrics["violations"]
+        console.print(
+            f"safety limits ({', '.join(limits)}): crossed in {v['episodes']} episode(s), "
+            f"{v['steps']} step(s)"
+        )
     if metrics["n_not_ok"]:
         err_console.print(
             f"[yellow]{metrics['n_not_ok']} episode(s) did not finish cleanly; "
