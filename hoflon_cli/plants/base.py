@@ -348,6 +348,14 @@ class Plant(abc.ABC):
         """(n, n_obs) noise-free scaled measurement of true states ``x``."""
         return np.array(x, dtype=float)
 
+    def is_nominal(self, multipliers: Mapping[str, float]) -> bool:
+        """Whether every multiplier is 1 (PlantError for a group the plant does not declare)."""
+        known = {g.name for g in self.parameter_groups}
+        for name in multipliers:
+            if name not in known:
+                raise PlantError(f"plant {self.spec.short} has no parameter group '{name}'")
+        return all(float(m) == 1.0 for m in multipliers.values())
+
     def perturbed(self, multipliers: Mapping[str, float]) -> Plant:
         """This plant with parameter groups scaled (``self`` when every multiplier is 1).
 
@@ -356,11 +364,7 @@ class Plant(abc.ABC):
         Raises:
             PlantError: A group the plant does not declare.
         """
-        known = {g.name for g in self.parameter_groups}
-        for name in multipliers:
-            if name not in known:
-                raise PlantError(f"plant {self.spec.short} has no parameter group '{name}'")
-        if all(float(m) == 1.0 for m in multipliers.values()):
+        if self.is_nominal(multipliers):
             return self
         values = {}
         for name, m in multipliers.items():

@@ -51,7 +51,6 @@ from typing import Any
 
 import numpy as np
 
-from hoflon_cli.errors import PlantError
 from hoflon_cli.plants.base import Plant, PlantSpec, SafetyLimits, Signal, params_from_dict
 from hoflon_cli.plants.definition import (
     AuthorsLayout,
@@ -289,11 +288,7 @@ class PaperMachine(Plant):
         ``pole_radius`` m maps every eigenvalue λ of A to λ·|λ|^(m−1): its radius becomes
         |λ|^m (a stable pole stays stable) and its angle is kept.
         """
-        known = {g.name for g in self.parameter_groups}
-        for name in multipliers:
-            if name not in known:
-                raise PlantError(f"plant {self.spec.short} has no parameter group '{name}'")
-        if all(float(m) == 1.0 for m in multipliers.values()):
+        if self.is_nominal(multipliers):
             return self
         out = PaperMachine(self.params, n_steps=self.n_steps)
         gains = np.array([float(multipliers.get(f"gain_{u}", 1.0)) for u in _INPUTS])
