@@ -17,8 +17,11 @@ action j finds where a split sends the lattice's cells from the lattice's own ed
 vector ``(a_0 … a_{d−1}, b_0 … b_{d−1})`` of float32 actions and on-bound flags (0/1); a bound
 split has threshold 0.5, so the held integrator's child is on the right. A leaf points to
 itself, so a walk may run a fixed number of steps (the tree's depth; candidates are walked
-eight at a time, after the path their group's box takes as a whole); ``flags`` holds :data:`REDUCED_DEFAULT_LEFT` for an action split whose
-missing value goes left.
+eight at a time, after the path their group's box takes as a whole). An action split's
+``flags`` hold :data:`REDUCED_DEFAULT_LEFT` when its missing value goes left and, in the bits of
+:data:`POSITION_MASK`, its position in the lattice of its action
+(:meth:`~hoflon_cli.control.lines.ActionLattice.split_position`, computed once per node of the
+packed forest), so a line walk never searches the lattice.
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ __all__ = [
     "OFFSET_SHIFT",
     "INTEGRATOR",
     "REDUCED_DEFAULT_LEFT",
+    "POSITION_MASK",
     "LANES",
     "predict_kernel",
     "reduce_kernel",
@@ -46,6 +50,8 @@ LEAF = 1 << 9
 OFFSET_SHIFT = 10
 INTEGRATOR = 64
 REDUCED_DEFAULT_LEFT = 1 << 30
+POSITION_MASK = (1 << 20) - 1
+"""Bits of a reduced action split's ``flags`` that hold its lattice position."""
 LANES = 8
 """Candidates walked side by side through one reduced tree (independent chains of loads)."""
 
@@ -72,7 +78,7 @@ def predict_kernel(forest, thr, roots, base, rows, out):  # pragma: no cover - c
 
 @compiled
 def reduce_kernel(  # pragma: no cover - compiled; tested through CriticTrees.reduce
-    forest, thr, kind, roots, x, held, unheld, d, nodes, values, out_roots, out_depth
+    forest, thr, kind, position, roots, x, held, unheld, d, nodes, values, out_roots, out_depth
 ):
     n, n_trees = x.shape[0], roots.shape[0]
     capacity = nodes.shape[0]
@@ -133,7 +139,7 @@ def reduce_kernel(  # pragma: no cover - compiled; tested through CriticTrees.re
                 right = q + (c >> 10)
                 if k < 64:
                     nodes[r, 2] = k - 1
-                    nodes[r, 3] = (c & 256) << 22
+                    nodes[r, 3] = ((c & 256) << 22) | position[q]
                     values[r] = thr[q, 1]
                     left_child, right_child = q + 1, right
                 else:  # left: the unheld integrator's child, right: the held one's
@@ -165,22 +171,26 @@ def score_kernel(  # pragma: no cover - compiled; tested through ReducedTrees.sc
     n, n_trees = roots.shape
     m, width = features.shape[1], features.shape[2]
     groups = (m + 7) // 8
-    lo = np.empty((groups, width), dtype=np.float32)  # each group's box of features
-    hi = np.empty((groups, width), dtype=np.float32)
+    lo = np.empty((n, groups, width), dtype=np.float32)  # each group's box of features
+    hi = np.empty((n, groups, width), dtype=np.float32)
     lane = np.empty(8, dtype=np.int64)
     for e in range(n):
         fe = features[e]
-        oe = out[e]
         for k in range(m):
-            oe[k] = base
+            out[e, k] = base
         for g in range(groups):
             for f in range(width):
-                lo[g, f] = hi[g, f] = fe[8 * g, f]
+                lo[e, g, f] = hi[e, g, f] = fe[8 * g, f]
             for k in range(8 * g + 1, min(8 * g + 8, m)):
                 for f in range(width):
-                    lo[g, f] = min(lo[g, f], fe[k, f])
-                    hi[g, f] = max(hi[g, f], fe[k, f])
-        for t in range(n_trees):
+                    lo[e, g, f] = min(lo[e, g, f], fe[k, f])
+                    hi[e, g, f] = max(hi[e, g, f], fe[k, f])
+    # tree-major: tree t of every episode lies in one stretch of the node table (the
+    # reduction writes it so); each candidate still adds its trees in order
+    for t in range(n_trees):
+        for e in range(n):
+            fe = features[e]
+            oe = out[e]
             root = roots[e, t]
             steps = depth[e, t]
             if steps == 0:  # a tree the state resolves completely
@@ -193,9 +203,9 @@ def score_kernel(  # pragma: no cover - compiled; tested through ReducedTrees.sc
                 q = root
                 left = steps
                 while left > 0 and nodes[q, 0] != q:
-                    if hi[g, nodes[q, 2]] < values[q]:
+                    if hi[e, g, nodes[q, 2]] < values[q]:
                         q = nodes[q, 0]
-                    elif lo[g, nodes[q, 2]] >= values[q]:
+                    elif lo[e, g, nodes[q, 2]] >= values[q]:
                         q = nodes[q, 1]
                     else:
                         break
@@ -224,17 +234,18 @@ def score_kernel(  # pragma: no cover - compiled; tested through ReducedTrees.sc
 
 @compiled
 def reduced_line_kernel(  # pragma: no cover - compiled; tested through ReducedTrees.line
-    nodes, values, roots, actions, on_bound, axis, inner, low, high
+    nodes, values, roots, actions, on_bound, axis, size
 ):
     n, n_trees = roots.shape
     d = actions.shape[1]
-    size = len(inner) + 3  # the bound low, the cells between the edges, the bound high
     steps = np.zeros((n, size + 1))
     stack_node = np.empty(256, dtype=np.int64)
     stack_lo = np.empty(256, dtype=np.int64)
     stack_hi = np.empty(256, dtype=np.int64)
-    for e in range(n):
-        for t in range(n_trees):
+    # tree-major: tree t of every episode lies in one stretch of the table (the reduction
+    # writes it so), read once per call; each episode still adds its trees in order
+    for t in range(n_trees):
+        for e in range(n):
             stack_node[0], stack_lo[0], stack_hi[0] = roots[e, t], 0, size - 1
             top = 1
             while top > 0:
@@ -245,9 +256,7 @@ def reduced_line_kernel(  # pragma: no cover - compiled; tested through ReducedT
                     left, right, f = nodes[q, 0], nodes[q, 1], nodes[q, 2]
                     if f == axis:  # split on this line's action
                         # the lattice cells left of the split (ActionLattice.split_position)
-                        t = values[q]
-                        p = np.searchsorted(inner, t, side="right")
-                        p += (low < t) + (high <= t) + (high < t)
+                        p = nodes[q, 3] & POSITION_MASK
                         if hi >= p:  # the right part waits on the stack
                             stack_node[top], stack_lo[top], stack_hi[top] = right, max(lo, p), hi
                             top += 1

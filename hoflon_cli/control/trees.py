@@ -108,6 +108,16 @@ class CriticTrees:
         for axis, column in enumerate(self.integrator_columns):
             if column >= 0:
                 self.kind[column] = kernels.INTEGRATOR + axis
+        # every action split's lattice position (the line walks read it from the reduced node)
+        self.position = np.zeros(len(leaf), dtype=np.int32)
+        if lattice is not None:
+            for axis, column in enumerate(self.action_columns):
+                split = ~leaf & (feature == column) if column >= 0 else np.zeros_like(leaf)
+                if split.any():
+                    where = lattice.split_position(axis, forest.threshold[split])
+                    if where.max() > kernels.POSITION_MASK:
+                        raise ValueError("a lattice too large for the reduced node table")
+                    self.position[split] = where
         self._room = 64 * len(self.roots)  # reduced nodes per episode to allocate (grows)
 
     def __getstate__(self) -> dict[str, Any]:
@@ -173,6 +183,7 @@ class CriticTrees:
                 self.forest,
                 self.thr,
                 self.kind,
+                self.position,
                 self.roots,
                 x,
                 held32,
@@ -269,7 +280,8 @@ class ReducedTrees:
         Args:
             actions: (n, d) the current actions.
             axis: The action that varies.
-            edges: The lattice along ``axis`` (:meth:`CriticTrees.line_edges`).
+            edges: The lattice along ``axis`` (:meth:`CriticTrees.line_edges`): the lattice of
+                the trees these were reduced from, whose split positions the nodes carry.
             low, high: (d,) action bounds.
 
         Returns:
@@ -277,7 +289,7 @@ class ReducedTrees:
         """
         actions = np.asarray(actions, dtype=np.float64)
         on_bound = np.ascontiguousarray((actions <= low) | (actions >= high))
-        inner, lo32, hi32 = edges
+        size = len(edges[0]) + 3  # the bound low, the cells between the edges, the bound high
         steps = kernels.reduced_line_kernel(
             self.nodes,
             self.values,
@@ -285,11 +297,8 @@ class ReducedTrees:
             np.ascontiguousarray(actions, dtype=np.float32),
             on_bound,
             axis,
-            inner,
-            lo32,
-            hi32,
+            size,
         )
-        size = len(inner) + 3
         return np.cumsum(steps, axis=1)[:, :size]
 
 
