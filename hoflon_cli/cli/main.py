@@ -85,6 +85,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "serve": ("live_cmd", "serve"),
     "plant-server": ("live_cmd", "plant_server"),
     "stress": ("stress_cmd", "stress"),
+    "tune": ("tune_cmd", "tune"),
 }
 """Command name -> (module of ``hoflon_cli.cli``, function). The names never change."""
 

@@ -61,7 +61,9 @@ __all__ = [
 
 MANIFEST_SCHEMA_VERSION = 1
 MANIFEST_FILE = "manifest.json"
-KINDS = ("dataset", "critic", "aae", "iql", "rollout", "report", "shadow", "session", "stress")
+KINDS = (
+    "dataset", "critic", "aae", "iql", "rollout", "report", "shadow", "session", "stress", "tuning"
+)  # fmt: skip
 PLANT_ID_PATTERN = re.compile(r"^[a-z0-9][a-z0-9-]{0,63}$")
 HASH_CHUNK_BYTES = 1 << 20
 """Files are hashed in chunks of this many bytes, so memory stays flat for any file size."""
