@@ -1,9 +1,15 @@
 """Historical dataset generation (the behaviour PI over many runs) and single-episode runs.
 
-Run r of a dataset with root seed s uses ``default_rng(SeedSequence(s).spawn(n_runs)[r])``.
-Runs are split into contiguous chunks, each simulated as one lockstep batch (in a joblib
-worker when ``jobs > 1``); because an episode's numbers do not depend on its batch, the frame is
-identical whatever ``jobs`` is.
+Run r of a dataset with root seed s uses ``default_rng(SeedSequence(s).spawn(n_runs)[r])``
+(spawn key ``(r,)``). Runs are split into contiguous chunks, each simulated as one lockstep
+batch (in a joblib worker when ``jobs > 1``); because an episode's numbers do not depend on its
+batch, the frame is identical whatever ``jobs`` is.
+
+Grade changes (docs/method.md §4.1). On a plant with grades, run r of a change other than the
+plant's default uses its transition's stream (:meth:`GradeTable.spawn_key`), so a transition's
+runs are the same in a dataset of that transition alone as in a mixed dataset
+(:func:`generate_mixed`). A dataset holding any such run has a ``transition`` column; one whose
+runs are all the default change is written exactly as before grades existed.
 """
 
 from __future__ import annotations
@@ -16,11 +22,12 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from hoflon_cli import __version__
-from hoflon_cli.data.io import DATASET_SCHEMA_VERSION
+from hoflon_cli.data.io import TRANSITION_COLUMN, schema_version
 from hoflon_cli.data.rollout import Trajectories, run_episodes, simulator_for
-from hoflon_cli.errors import ConfigError
+from hoflon_cli.errors import ConfigError, PlantError
 from hoflon_cli.plants.base import Plant
 from hoflon_cli.plants.definition import PlantDefinition
+from hoflon_cli.plants.grades import HOLD_OUT_SPAWN_KEY, Transition
 from hoflon_cli.plants.registry import get_plant
 from hoflon_cli.policies.constant import ConstantPolicy
 from hoflon_cli.policies.pi import PIPolicy
@@ -31,6 +38,8 @@ if TYPE_CHECKING:  # pragma: no cover
 __all__ = [
     "GeneratedDataset",
     "generate_dataset",
+    "generate_mixed",
+    "run_spawn_key",
     "run_generators",
     "simulate_episode",
     "simulate_trajectories",
@@ -52,6 +61,19 @@ def run_generators(seed: int, n_runs: int) -> list[np.random.Generator]:
     return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(n_runs)]
 
 
+def _is_default(definition: PlantDefinition) -> bool:
+    grades = definition.grades
+    return grades is None or definition.transition in (None, grades.default)
+
+
+def run_spawn_key(definition: PlantDefinition, run: int) -> tuple[int, ...]:
+    """Spawn key of run ``run`` of the plant's task: ``(run,)``, or its grade change's stream."""
+    if _is_default(definition):
+        return (int(run),)
+    assert definition.grades is not None and definition.transition is not None
+    return definition.grades.spawn_key(definition.transition, run)
+
+
 def _chunk_bounds(n_runs: int, n_chunks: int) -> list[tuple[int, int]]:
     size = math.ceil(n_runs / n_chunks)
     return [(lo, min(lo + size, n_runs)) for lo in range(0, n_runs, size)]
@@ -61,16 +83,17 @@ def _run_chunk(
     definition: PlantDefinition,
     plant: Plant,
     seed: int,
-    n_runs: int,
-    lo: int,
-    hi: int,
+    runs: range,
+    first_id: int,
     randomize: bool,
 ) -> tuple[pd.DataFrame, list[dict[str, Any]]]:
-    seqs = np.random.SeedSequence(seed).spawn(n_runs)[lo:hi]
-    rngs = [np.random.default_rng(s) for s in seqs]
+    """Runs ``runs`` of the definition's task, numbered from ``first_id`` in the frame."""
+    keys = [run_spawn_key(definition, r) for r in runs]
+    rngs = [np.random.default_rng(np.random.SeedSequence(seed, spawn_key=k)) for k in keys]
     policy = PIPolicy(definition, randomize=randomize)
     traj = run_episodes(plant, policy, rngs)
-    return traj.to_pandas(run_ids=range(lo, hi)), traj.policy_params
+    run_ids = range(first_id + runs.start, first_id + runs.stop)
+    return traj.to_pandas(run_ids=run_ids), traj.policy_params
 
 
 def _check_int(name: str, value: Any, minimum: int) -> int:
@@ -113,42 +136,132 @@ def generate_dataset(
         A :class:`GeneratedDataset` (frame with ``spec.columns``; metadata).
     """
     n_runs = _check_int("runs", n_runs, 1)
-    jobs = _check_int("jobs", jobs, 1)
-    seed = _check_int("seed", seed, 0)
     definition = get_plant(plant)
-    sim = simulator_for(definition, n_steps=n_steps, plant_params=plant_params)
-    n_chunks = min(n_runs, jobs if n_chunks is None else _check_int("chunks", n_chunks, 1))
-    bounds = _chunk_bounds(n_runs, n_chunks)
+    options = _Options(
+        _check_int("seed", seed, 0), _check_int("jobs", jobs, 1), n_steps, plant_params,
+        randomize_gains, None if n_chunks is None else _check_int("chunks", n_chunks, 1),
+        backend, scheduler,
+    )  # fmt: skip
+    return _generate(definition, [(definition, n_runs)], options, progress)
 
+
+def generate_mixed(
+    plant: str | PlantDefinition,
+    transitions: Sequence[Transition],
+    runs_per_transition: int,
+    seed: int = 0,
+    *,
+    n_held_out: int = 0,
+    jobs: int = 1,
+    progress: Callable[[int], None] | None = None,
+    n_steps: int | None = None,
+    plant_params: dict[str, Any] | None = None,
+    backend: str = "local",
+    scheduler: str | None = None,
+) -> GeneratedDataset:
+    """Behaviour-PI runs of several grade changes in one dataset (docs/method.md §4.1).
+
+    ``n_held_out`` of ``transitions`` are drawn from the seed's hold-out stream
+    (:meth:`GradeTable.held_out`) and get no runs; each other transition gets
+    ``runs_per_transition`` runs, numbered on in list order, each the same as in a dataset of
+    that transition alone. The frame's ``transition`` column names each run's change; the
+    metadata records the list, the held-out transitions and how they were drawn.
+
+    Raises:
+        PlantError: A plant without grades, a hold-out that leaves nothing to generate.
+        ConfigError: Non-positive counts.
+    """
+    definition = get_plant(plant)
+    grades = definition.grades
+    if grades is None:
+        raise PlantError(f"plant {definition.short} has no grades: it has one task to generate")
+    if not transitions:
+        raise PlantError("--transitions needs at least one transition")
+    per_transition = _check_int("runs per transition", runs_per_transition, 1)
+    seed = _check_int("seed", seed, 0)
+    held_out = grades.held_out(transitions, _check_int("hold-out", n_held_out, 0), seed)
+    kept = [t for t in transitions if t not in held_out]
+    groups = [(definition.for_transition(t.label), per_transition) for t in kept]
+    options = _Options(
+        seed, _check_int("jobs", jobs, 1), n_steps, plant_params, True, None, backend, scheduler
+    )
+    generated = _generate(definition, groups, options, progress)
+    generated.metadata["transitions"] = {
+        "listed": [t.label for t in transitions],
+        "held_out": [t.label for t in held_out],
+        "generated": [t.label for t in kept],
+        "runs_per_transition": per_transition,
+        "hold_out_draw": {"entropy": seed, "spawn_key": [HOLD_OUT_SPAWN_KEY]},
+    }
+    return generated
+
+
+@dataclass(frozen=True)
+class _Options:
+    seed: int
+    jobs: int
+    n_steps: int | None
+    plant_params: dict[str, Any] | None
+    randomize: bool
+    n_chunks: int | None
+    backend: str
+    scheduler: str | None
+
+
+def _generate(
+    definition: PlantDefinition,
+    groups: Sequence[tuple[PlantDefinition, int]],
+    options: _Options,
+    progress: Callable[[int], None] | None,
+) -> GeneratedDataset:
+    """Runs of each (task, count) group, numbered on from group to group, as one dataset."""
     from hoflon_cli.parallel import run_chunks
 
-    tasks = [(definition, sim, seed, n_runs, lo, hi, randomize_gains) for lo, hi in bounds]
+    tasks, sizes, first_id = [], [], 0
+    sims = [
+        simulator_for(task, n_steps=options.n_steps, plant_params=options.plant_params)
+        for task, _ in groups
+    ]
+    for (task, n_runs), sim in zip(groups, sims, strict=True):
+        wanted = options.jobs if options.n_chunks is None else options.n_chunks
+        for lo, hi in _chunk_bounds(n_runs, min(n_runs, wanted)):
+            tasks.append((task, sim, options.seed, range(lo, hi), first_id, options.randomize))
+            sizes.append(hi - lo)
+        first_id += n_runs
     parts: list[tuple[pd.DataFrame, list[dict[str, Any]]]] = []
-    results = run_chunks(_run_chunk, tasks, jobs=jobs, backend=backend, scheduler=scheduler)
-    for (lo, hi), part in zip(bounds, results, strict=True):
+    results = run_chunks(
+        _run_chunk, tasks, jobs=options.jobs, backend=options.backend, scheduler=options.scheduler
+    )
+    for size, part in zip(sizes, results, strict=True):
         parts.append(part)
         if progress is not None:
-            progress(hi - lo)
+            progress(size)
 
     import pandas as pd
 
     frame = pd.concat([p[0] for p in parts], ignore_index=True)
-    gains = [g for p in parts for g in p[1]]
-    spec = sim.spec
+    labelled = not all(_is_default(task) for task, _ in groups)
+    if labelled:  # every run's change, beside the plant's columns
+        labels = [task.transition_label for task, n in groups for _ in range(n)]
+        frame[TRANSITION_COLUMN] = np.repeat(np.array(labels, dtype=object), sims[0].n_steps)
+    keys = [run_spawn_key(task, r) for task, n in groups for r in range(n)]
+    spec = definition.spec if len(groups) > 1 else groups[0][0].spec
     metadata = {
-        "schema_version": DATASET_SCHEMA_VERSION,
+        "schema_version": schema_version(frame),
         "hoflon_version": __version__,
         "plant_id": spec.id,
         "plant_version": spec.version,
         "plant": spec.to_dict(),
-        "plant_params": _jsonable(asdict(sim.params)),
-        "n_runs": n_runs,
-        "n_steps": sim.n_steps,
-        "root_seed": seed,
-        "run_seeds": [{"entropy": seed, "spawn_key": [r]} for r in range(n_runs)],
-        "policy": "pi" if randomize_gains else "pi-base-gains",
-        "policy_params": gains,
+        "plant_params": _jsonable(asdict(sims[0].params)),
+        "n_runs": len(keys),
+        "n_steps": sims[0].n_steps,
+        "root_seed": options.seed,
+        "run_seeds": [{"entropy": options.seed, "spawn_key": list(k)} for k in keys],
+        "policy": "pi" if options.randomize else "pi-base-gains",
+        "policy_params": [g for p in parts for g in p[1]],
     }
+    if labelled and len(groups) == 1:
+        metadata["transitions"] = {"generated": [groups[0][0].transition_label]}
     return GeneratedDataset(frame=frame, metadata=metadata)
 
 
@@ -187,9 +300,10 @@ def simulate_trajectories(
 ) -> Trajectories:
     """One episode as :class:`Trajectories` (with true states and the policy's parameters).
 
-    The generator is ``default_rng(SeedSequence(seed).spawn(1)[0])``; a spawned child depends
-    only on its index, so with ``policy="pi"`` the episode equals run 0 of
-    ``generate_dataset(plant, n_runs, seed)`` for any ``n_runs``.
+    The generator is ``default_rng(SeedSequence(seed).spawn(1)[0])`` (a grade change other
+    than the plant's default: its run-0 stream); a spawned child depends only on its key, so
+    with ``policy="pi"`` the episode equals run 0 of ``generate_dataset(plant, n_runs, seed)``
+    for any ``n_runs``, and the transition's first run in any mixed dataset of seed ``seed``.
 
     Args:
         plant: the plant's definition (or a registered plant's name).
@@ -201,7 +315,10 @@ def simulate_trajectories(
     """
     definition = get_plant(plant)
     sim = simulator_for(definition, n_steps=n_steps, plant_params=plant_params)
-    rngs = run_generators(_check_int("seed", seed, 0), 1)
+    key = run_spawn_key(definition, 0)
+    rngs = [
+        np.random.default_rng(np.random.SeedSequence(_check_int("seed", seed, 0), spawn_key=key))
+    ]
     if policy == "constant":
         if action is None:
             raise ConfigError("a constant policy needs an action")

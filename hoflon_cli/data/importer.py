@@ -230,10 +230,10 @@ def _check_recompute(spec: PlantSpec, recompute: Sequence[str]) -> None:
 
 def _metadata(spec: PlantSpec, raw: RawLog, layout: str, episodes: list, **extra: Any) -> dict:
     from hoflon_cli import __version__
-    from hoflon_cli.data.io import DATASET_SCHEMA_VERSION
+    from hoflon_cli.data.io import PLAIN_SCHEMA_VERSION
 
     return {
-        "schema_version": DATASET_SCHEMA_VERSION,
+        "schema_version": PLAIN_SCHEMA_VERSION,
         "hoflon_version": __version__,
         "plant_id": spec.id,
         "plant_version": spec.version,

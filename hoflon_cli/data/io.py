@@ -4,6 +4,11 @@ A dataset file carries its own description in the Parquet key-value metadata und
 ``hoflon`` (JSON: plant spec, behaviour policy, per-run gains and seeds, root seed, schema
 version, package version). Reading validates the frame against the plant's signal spec, so a
 violation becomes one line naming the column or run, never a traceback further down.
+
+A dataset of a plant with grades may carry one text column after the plant's columns,
+``transition``, naming each run's grade change (``"C-F"``; constant within a run). A dataset
+without it holds the plant's default change (the paper machine's A -> D): every dataset written
+before grade changes existed.
 """
 
 from __future__ import annotations
@@ -23,6 +28,10 @@ if TYPE_CHECKING:
 
 __all__ = [
     "DATASET_SCHEMA_VERSION",
+    "PLAIN_SCHEMA_VERSION",
+    "TRANSITION_COLUMN",
+    "schema_version",
+    "run_transitions",
     "DATASET_FILE",
     "METADATA_KEY",
     "write_dataset",
@@ -30,11 +39,28 @@ __all__ = [
     "validate_dataset",
 ]
 
-DATASET_SCHEMA_VERSION = 1
-"""Version of the dataset layout (columns and metadata keys): written and checked here."""
+DATASET_SCHEMA_VERSION = 2
+"""Newest dataset layout this hoflon reads: 1, the plant's columns; 2, also ``transition``."""
+PLAIN_SCHEMA_VERSION = 1
+"""The layout of a dataset of the plant's columns only (every dataset before grade changes)."""
+TRANSITION_COLUMN = "transition"
+"""The optional per-run column naming a run's grade change (module docstring)."""
 DATASET_FILE = "data.parquet"
 METADATA_KEY = b"hoflon"
 _INDEX_COLUMNS = ("run_id", "step")
+
+
+def schema_version(frame: pd.DataFrame) -> int:
+    """The layout a frame is written in: 2 with a ``transition`` column, else 1."""
+    return DATASET_SCHEMA_VERSION if TRANSITION_COLUMN in frame.columns else PLAIN_SCHEMA_VERSION
+
+
+def run_transitions(frame: pd.DataFrame, default: str | None) -> pd.Series:
+    """Each run's grade change, indexed by ``run_id`` (``default`` where the column is absent)."""
+    runs = frame.groupby("run_id", sort=True)
+    if TRANSITION_COLUMN in frame.columns:
+        return runs[TRANSITION_COLUMN].first()
+    return pd.Series(default, index=pd.Index(sorted(runs.groups), name="run_id"), dtype=object)
 
 
 def write_dataset(frame: pd.DataFrame, metadata: dict[str, Any], path: Path) -> None:
@@ -145,7 +171,8 @@ def validate_dataset(
         raise DatasetError(
             f"{source} is missing column(s) {_names(missing)} required for {spec.id}"
         )
-    extra = [str(c) for c in frame.columns if c not in expected]
+    labelled = TRANSITION_COLUMN in frame.columns and TRANSITION_COLUMN not in expected
+    extra = [str(c) for c in frame.columns if c not in expected and c != TRANSITION_COLUMN]
     if extra:
         raise DatasetError(
             f"{source} has unexpected column(s) {_names(extra)} (columns for {spec.id}: "
@@ -175,7 +202,28 @@ def validate_dataset(
             )
         out[name] = values
     _check_contiguity(out["run_id"], out["step"], source)
+    if labelled:
+        out[TRANSITION_COLUMN] = _check_transitions(frame[TRANSITION_COLUMN], out["run_id"], source)
+        expected.append(TRANSITION_COLUMN)
     return pd.DataFrame(out, columns=expected)
+
+
+def _check_transitions(column: pd.Series, run_id: np.ndarray, source: str) -> np.ndarray:
+    """The ``transition`` column as text: FROM-TO everywhere, one value per run."""
+    values = column.to_numpy(dtype=object)
+    for i, value in enumerate(values):
+        parts = value.split("-") if isinstance(value, str) else []
+        if len(parts) != 2 or not all(parts) or parts[0] == parts[1]:
+            raise DatasetError(
+                f"{source}: column 'transition' must name a grade change FROM-TO, got "
+                f"{value!r} at run {int(run_id[i])}"
+            )
+    changes = np.flatnonzero((values[1:] != values[:-1]) & (run_id[1:] == run_id[:-1]))
+    if len(changes):
+        raise DatasetError(
+            f"{source}: run {int(run_id[changes[0] + 1])} changes its 'transition' mid-run"
+        )
+    return values
 
 
 def _check_contiguity(run_id: np.ndarray, step: np.ndarray, source: str) -> None:

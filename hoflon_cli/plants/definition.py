@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
@@ -25,6 +25,9 @@ from hoflon_cli.errors import PlantError
 from hoflon_cli.plants.base import Plant, PlantSpec
 from hoflon_cli.plants.loops import LoopFeatures, LoopRule
 from hoflon_cli.plants.reward import ProgressProximityReward
+
+if TYPE_CHECKING:  # pragma: no cover
+    from hoflon_cli.plants.grades import GradeTable, Transition
 
 __all__ = ["PIBehaviour", "ReferenceTable", "AuthorsLayout", "LinearStateSpace", "PlantDefinition"]
 
@@ -142,6 +145,11 @@ class PlantDefinition:
     """Other names that select the plant (e.g. ``"poly"``)."""
     source: str = ""
     """Where a described plant's definition came from (file or artifact id), for messages."""
+    grades: GradeTable | None = None
+    """The plant's product grades and its grade-change scenarios (None: the plant has one
+    task)."""
+    transition: Transition | None = None
+    """The grade change this definition runs (None for a plant without grades)."""
 
     @property
     def id(self) -> str:
@@ -162,6 +170,31 @@ class PlantDefinition:
     def has_simulator(self) -> bool:
         """Whether the plant can be simulated (built-in plants) or only replayed (described)."""
         return self.simulator is not None
+
+    @property
+    def transition_label(self) -> str | None:
+        """``"A-D"``: the grade change this definition runs; None for a plant without grades."""
+        return None if self.transition is None else self.transition.label
+
+    def for_transition(self, text: str | None) -> PlantDefinition:
+        """The plant on the grade change ``text`` (``"C-F"``); None: this definition.
+
+        The plant's default change is the plant's own definition, unchanged.
+
+        Raises:
+            PlantError: The plant has no grades, an unknown grade, or a change to itself.
+        """
+        if text is None:
+            return self
+        if self.grades is None:
+            raise PlantError(
+                f"plant {self.short} has no grades: --transition is for a plant with grade "
+                "changes (paper)"
+            )
+        transition = self.grades.parse(text)
+        if transition == self.transition:
+            return self
+        return self.grades.scenario(self, transition)
 
     def loop_features(self, n: int = 1) -> LoopFeatures:
         """A fresh error/integrator builder for ``n`` episodes."""

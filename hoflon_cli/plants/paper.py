@@ -1,4 +1,4 @@
-"""Paper-machine grade change A -> D (Ko et al. 2003 identified LTI model).
+"""Paper-machine grade changes, A -> D by default (Ko et al. 2003 identified LTI model).
 
 Description:
     A discrete-time linear model of a paper machine from the headbox to the main dryer,
@@ -34,19 +34,27 @@ Reward:
     alpha = 10, sigma = 0.2, beta_p = 1, lambda = 0; no progress (and no move) term at k = 0.
 
 Starting State:
-    ``x_0 ~ U(-0.1, 0.1)^10`` (near grade A), drawn first from the episode's generator.
+    ``x_0 = x_s(i) + U(-0.1, 0.1)^10`` near the steady state x_s(i) of the start grade i
+    (grade A: x_s = 0), the perturbation drawn first from the episode's generator.
+
+Grade changes:
+    ``PAPER.for_transition("C-F")`` is the machine changing from grade C to grade F: it starts
+    near C's steady state, the set-point is F, and the behaviour PI works around C's inputs.
+    The inputs of a grade are the scaled steady-state inputs closest to the nominal ones that
+    hold its outputs inside the bounds (:data:`PAPER_GRADES`, docs/method.md §3.6).
 
 Episode End:
     Truncated after 250 steps (125 min). Never terminated.
 
 Version History:
-    * v1: initial version (A[4,4] = 0.6193 as in the authors' code).
+    * v1: initial version (A[4,4] = 0.6193 as in the authors' code); grade changes other
+      than A -> D added without changing A -> D.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -59,6 +67,7 @@ from hoflon_cli.plants.definition import (
     PlantDefinition,
     ReferenceTable,
 )
+from hoflon_cli.plants.grades import GradeTable, Transition, steady_state_inputs
 from hoflon_cli.plants.loops import LoopRule
 from hoflon_cli.plants.perturb import ParameterGroup
 from hoflon_cli.plants.reward import ProgressProximityReward
@@ -76,6 +85,9 @@ __all__ = [
     "U_NOMINAL_SCALED",
     "Y_NOMINAL",
     "GRADES",
+    "STEADY_STATE_GAIN",
+    "PAPER_GRADES",
+    "transition_spec",
     "PAPER_PI",
     "PAPER_REWARD_NOTE",
     "PAPER",
@@ -144,7 +156,12 @@ GRADES: dict[str, tuple[float, float, float]] = {
 }
 """Paper grades (basis weight g/m2, ash %, moisture %) of Kao (2025)."""
 
-_SETPOINT_D = tuple(float(v) for v in (np.array(GRADES["D"]) - Y_NOMINAL) / Y_NOMINAL)
+
+def _scaled_outputs(grade: str) -> tuple[float, ...]:
+    return tuple(float(v) for v in (np.array(GRADES[grade]) - Y_NOMINAL) / Y_NOMINAL)
+
+
+_SETPOINT_D = _scaled_outputs("D")
 
 
 _INPUTS = ("U1", "U2", "U3", "U4")
@@ -262,8 +279,51 @@ def _matvec(mat: np.ndarray, x: np.ndarray) -> np.ndarray:
     return out
 
 
+_DEFAULT_TRANSITION = Transition("A", "D")
+
+STEADY_STATE_GAIN = C_MATRIX @ np.linalg.solve(np.eye(10) - A_MATRIX, B_MATRIX)
+"""G = C (I - A)^-1 B: physical output change at rest per physical input unit (§3.1)."""
+
+_INPUT_HALF_SPAN = (U_MAX - U_MIN) / 2.0
+
+
+def _grade_inputs(grade: str) -> np.ndarray:
+    """Scaled inputs holding ``grade`` at rest (:func:`steady_state_inputs`, §3.6)."""
+    if GRADES[grade] == tuple(Y_NOMINAL):  # the nominal grade: exactly the nominal inputs
+        return U_NOMINAL_SCALED.copy()
+    change = np.array(GRADES[grade]) - Y_NOMINAL
+    gain = STEADY_STATE_GAIN * _INPUT_HALF_SPAN  # per scaled input unit
+    return steady_state_inputs(gain, change, U_NOMINAL_SCALED, -np.ones(4), np.ones(4))
+
+
+def _steady_state(u_scaled: np.ndarray) -> np.ndarray:
+    """x_s = (I - A)^-1 B (u_phys - U_nom): the deviation state at rest under ``u_scaled``."""
+    du = U_MIN + _INPUT_HALF_SPAN * (u_scaled + 1.0) - U_NOMINAL
+    if not du.any():
+        return np.zeros(10)
+    return np.linalg.solve(np.eye(10) - A_MATRIX, B_MATRIX @ du)
+
+
+def transition_spec(transition: Transition) -> PlantSpec:
+    """The spec of a grade change: the target grade's set-point (A -> D: :data:`PAPER_SPEC`)."""
+    if transition == _DEFAULT_TRANSITION:
+        return PAPER_SPEC
+    return replace(
+        PAPER_SPEC,
+        title=f"Paper-machine grade change {transition.start} -> {transition.target}",
+        setpoint=_scaled_outputs(transition.target),
+    )
+
+
 class PaperMachine(Plant):
-    """The paper-machine grade change A -> D (see the module docstring)."""
+    """The paper-machine grade change A -> D, or another (see the module docstring).
+
+    Args:
+        params: The benchmark's parameters.
+        n_steps: Episode length (default 250).
+        transition: The grade change (default A -> D): the start grade's steady state is the
+            centre of the initial state, the target grade the set-point of the reward.
+    """
 
     spec = PAPER_SPEC
     parameter_groups = (
@@ -277,10 +337,20 @@ class PaperMachine(Plant):
     )
     """Moves per 30 s sample a stock valve, a filler pump, the steam header and the drive take."""
 
-    def __init__(self, params: PaperParams | None = None, *, n_steps: int | None = None) -> None:
+    def __init__(
+        self,
+        params: PaperParams | None = None,
+        *,
+        n_steps: int | None = None,
+        transition: Transition | None = None,
+    ) -> None:
+        self.grade_change = transition or _DEFAULT_TRANSITION
+        self.spec = transition_spec(self.grade_change)
         super().__init__(params or PaperParams(), n_steps=n_steps)
         self.a_matrix = A_MATRIX
         self.b_matrix = B_MATRIX
+        # the nominal model's rest state: a stress test's perturbed plant starts there too
+        self.x_start = PAPER_GRADES.states[self.grade_change.start]
 
     def perturbed(self, multipliers: Mapping[str, float]) -> PaperMachine:
         """The machine with input gains scaled (columns of B) and pole radii raised to a power.
@@ -290,7 +360,7 @@ class PaperMachine(Plant):
         """
         if self.is_nominal(multipliers):
             return self
-        out = PaperMachine(self.params, n_steps=self.n_steps)
+        out = PaperMachine(self.params, n_steps=self.n_steps, transition=self.grade_change)
         gains = np.array([float(multipliers.get(f"gain_{u}", 1.0)) for u in _INPUTS])
         out.b_matrix = B_MATRIX * gains
         m = float(multipliers.get("pole_radius", 1.0))
@@ -302,14 +372,25 @@ class PaperMachine(Plant):
         return out
 
     @classmethod
-    def from_dict(cls, values: dict | None = None, *, n_steps: int | None = None) -> PaperMachine:
+    def from_dict(
+        cls,
+        values: dict | None = None,
+        *,
+        n_steps: int | None = None,
+        transition: Transition | None = None,
+    ) -> PaperMachine:
         """Build from a dict of :class:`PaperParams` fields (PlantError on unknown keys)."""
-        return cls(params_from_dict(PaperParams, "paper", values), n_steps=n_steps)
+        params = params_from_dict(PaperParams, "paper", values)
+        return cls(params, n_steps=n_steps, transition=transition)
 
     def initial_state(self, rngs: Sequence[np.random.Generator]) -> np.ndarray:
-        """Draw ``x0 = rng.uniform(x0_low, x0_high, 10)`` from each generator (first draw)."""
+        """``x0 = x_start + rng.uniform(x0_low, x0_high, 10)`` from each generator (first draw).
+
+        ``x_start`` is the start grade's steady state (zero for grade A, so A -> D draws
+        exactly what it always drew).
+        """
         p = self.params
-        return np.stack([rng.uniform(p.x0_low, p.x0_high, 10) for rng in rngs])
+        return np.stack([self.x_start + rng.uniform(p.x0_low, p.x0_high, 10) for rng in rngs])
 
     def state_to_observation(self, x: np.ndarray) -> np.ndarray:
         """Noise-free scaled outputs ``C x / Y_nom``."""
@@ -349,6 +430,41 @@ PAPER_PI = PIBehaviour(
 )
 """The paper machine's four PI loops (docs/method.md §3.3): U1 <- e1, U2 <- e2, U3 <- e3,
 U4 <- e1, around the nominal inputs; per-run multipliers drawn 4 Kp, then 4 Ki."""
+
+
+@dataclass(frozen=True)
+class _GradeChangeSimulator:
+    """``simulator(params, n_steps=...)`` of a grade change (a module-level class: picklable)."""
+
+    transition: Transition
+
+    def __call__(self, values: dict | None = None, *, n_steps: int | None = None) -> PaperMachine:
+        return PaperMachine.from_dict(values, n_steps=n_steps, transition=self.transition)
+
+
+def _grade_change(definition: PlantDefinition, transition: Transition) -> PlantDefinition:
+    """The paper machine on ``transition``: set-point, start state and the PI's inputs."""
+    bias = PAPER_GRADES.inputs[transition.start]
+    return replace(
+        definition,
+        spec=transition_spec(transition),
+        behaviour=replace(PAPER_PI, bias=bias),
+        simulator=_GradeChangeSimulator(transition),
+        transition=transition,
+    )
+
+
+_GRADE_INPUTS = {grade: _grade_inputs(grade) for grade in GRADES}
+
+PAPER_GRADES = GradeTable(
+    outputs=GRADES,
+    inputs={g: tuple(float(v) for v in u) for g, u in _GRADE_INPUTS.items()},
+    states={g: _steady_state(u) for g, u in _GRADE_INPUTS.items()},
+    setpoints={g: _scaled_outputs(g) for g in GRADES},
+    default=_DEFAULT_TRANSITION,
+    scenario=_grade_change,
+)
+"""The seven grades, the scaled inputs and steady states that hold them (docs/method.md §3.6)."""
 
 PAPER_REWARD_NOTE = (
     "The paper's cumulative-reward column for the paper machine repeats the polymerization "
@@ -404,5 +520,7 @@ PAPER = PlantDefinition(
         reference="docs/method.md §3.5",
     ),
     aliases=("paper",),
+    grades=PAPER_GRADES,
+    transition=_DEFAULT_TRANSITION,
 )  # fmt: skip
-"""The paper-machine grade change A -> D."""
+"""The paper-machine grade change A -> D (``PAPER.for_transition("C-F")``: another one)."""

@@ -14,7 +14,7 @@ from hoflon_cli.data.generate import (
     simulate_episode,
     simulate_trajectories,
 )
-from hoflon_cli.data.io import DATASET_SCHEMA_VERSION
+from hoflon_cli.data.io import PLAIN_SCHEMA_VERSION
 from hoflon_cli.data.rollout import run_episodes, simulator_for
 from hoflon_cli.errors import ConfigError, PlantError
 from hoflon_cli.plants import PAPER, POLY
@@ -123,7 +123,7 @@ def test_metadata_and_progress():
     assert md["run_seeds"][3] == {"entropy": 7, "spawn_key": [3]}
     assert md["policy"] == "pi" and len(md["policy_params"]) == 4
     assert set(md["policy_params"][0]) == {f"K{t}{i}" for t in "pi" for i in range(1, 5)}
-    assert md["schema_version"] == DATASET_SCHEMA_VERSION == 1 and "hoflon_version" in md
+    assert md["schema_version"] == PLAIN_SCHEMA_VERSION == 1 and "hoflon_version" in md
     assert md["plant_version"] == PAPER.spec.version and md["plant_params"]["alpha"] == 10.0
     import json
 

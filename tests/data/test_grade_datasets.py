@@ -1,0 +1,126 @@
+"""Datasets of grade changes: one transition alone or several mixed, hold-outs, the column.
+
+A transition's runs must be the same alone as in a mixed dataset (their seeds depend on the
+transition and the run only); the held-out transitions must never reach a training set; the
+``transition`` column must round-trip through the dataset files, and a dataset without it
+(every dataset written before grade changes) reads as the plant's default change.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from hoflon_cli.data.generate import generate_dataset, generate_mixed, simulate_episode
+from hoflon_cli.data.io import (
+    TRANSITION_COLUMN,
+    read_dataset,
+    run_transitions,
+    validate_dataset,
+    write_dataset,
+)
+from hoflon_cli.errors import DatasetError, PlantError
+from hoflon_cli.learn.features import split_runs
+from hoflon_cli.plants import PAPER
+from hoflon_cli.plants.paper import PAPER_GRADES
+
+STEPS = 25
+SIGNALS = [c for c in PAPER.spec.columns if c != "run_id"]
+
+
+def _runs_of(frame: pd.DataFrame, label: str) -> pd.DataFrame:
+    return frame[frame[TRANSITION_COLUMN] == label].reset_index(drop=True)
+
+
+@pytest.fixture(scope="module")
+def mixed():
+    listed = PAPER_GRADES.parse_list("A-D,C-F,B-G,G-B,E-C")
+    return generate_mixed(PAPER, listed, 3, seed=11, n_held_out=2, n_steps=STEPS, jobs=2)
+
+
+def test_a_transitions_runs_are_the_same_alone_as_in_a_mixed_dataset(mixed):
+    generated = mixed.metadata["transitions"]["generated"]
+    assert len(generated) == 3
+    for label in generated:
+        alone = generate_dataset(PAPER.for_transition(label), 3, seed=11, n_steps=STEPS).frame
+        in_mix = _runs_of(mixed.frame, label)
+        np.testing.assert_array_equal(in_mix[SIGNALS].to_numpy(), alone[SIGNALS].to_numpy())
+        first = simulate_episode(PAPER.for_transition(label), seed=11, n_steps=STEPS)
+        np.testing.assert_array_equal(in_mix[SIGNALS].to_numpy()[:STEPS], first[SIGNALS].to_numpy())
+    # with other company and one worker, the same runs again
+    listed = PAPER_GRADES.parse_list(f"{generated[1]},A-B")
+    other = generate_mixed(PAPER, listed, 3, seed=11, n_steps=STEPS)
+    np.testing.assert_array_equal(
+        _runs_of(other.frame, generated[1])[SIGNALS].to_numpy(),
+        _runs_of(mixed.frame, generated[1])[SIGNALS].to_numpy(),
+    )
+
+
+def test_runs_differ_between_transitions_and_record_their_seeds(mixed):
+    frame = mixed.frame
+    first_states = frame[frame["step"] == 0].groupby(TRANSITION_COLUMN)["Y1"].first()
+    assert first_states.nunique() == len(first_states)
+    keys = [tuple(s["spawn_key"]) for s in mixed.metadata["run_seeds"]]
+    assert len(set(keys)) == len(keys) == frame["run_id"].nunique() == 9
+    assert sorted(frame["run_id"].unique()) == list(range(9))
+
+
+def test_the_held_out_transitions_never_reach_a_training_set(mixed, tmp_path):
+    record = mixed.metadata["transitions"]
+    held_out = record["held_out"]
+    assert len(held_out) == 2 and set(held_out) <= set(record["listed"])
+    assert held_out == [t.label for t in PAPER_GRADES.held_out(
+        PAPER_GRADES.parse_list(",".join(record["listed"])), 2, seed=11)]  # fmt: skip
+    path = tmp_path / "mixed.parquet"
+    write_dataset(mixed.frame, mixed.metadata, path)
+    frame, metadata = read_dataset(path, PAPER.spec)
+    assert metadata["transitions"]["held_out"] == held_out
+    split = split_runs(frame["run_id"].to_numpy(), holdout_runs=2)
+    seen = set(frame.loc[split.train, TRANSITION_COLUMN]) | set(
+        frame.loc[split.test, TRANSITION_COLUMN]
+    )
+    assert seen == set(record["generated"]) and not seen & set(held_out)
+
+
+def test_the_transition_column_round_trips_and_old_datasets_read_as_a_to_d(mixed, tmp_path):
+    path = tmp_path / "mixed.parquet"
+    write_dataset(mixed.frame, mixed.metadata, path)
+    frame, metadata = read_dataset(path, PAPER.spec)
+    assert list(frame.columns) == [*PAPER.spec.columns, TRANSITION_COLUMN]
+    assert metadata["schema_version"] == 2
+    pd.testing.assert_frame_equal(frame, mixed.frame)
+    labels = run_transitions(frame, "A-D")
+    assert list(labels.index) == list(range(9)) and set(labels) == set(frame[TRANSITION_COLUMN])
+    today = generate_dataset(PAPER, 2, seed=1, n_steps=STEPS)
+    assert TRANSITION_COLUMN not in today.frame.columns
+    assert today.metadata["schema_version"] == 1 and "transitions" not in today.metadata
+    assert set(run_transitions(today.frame, "A-D")) == {"A-D"}
+
+
+def test_bad_transition_columns_are_refused_in_one_line(mixed):
+    cases = {
+        "names no change": ("A", "must name a grade change"),
+        "to itself": ("D-D", "must name a grade change"),
+        "not text": (3.0, "must name a grade change"),
+    }
+    for value, phrase in cases.values():
+        bad = mixed.frame.copy()
+        bad[TRANSITION_COLUMN] = bad[TRANSITION_COLUMN].astype(object)
+        bad.loc[5, TRANSITION_COLUMN] = value
+        with pytest.raises(DatasetError, match=phrase) as err:
+            validate_dataset(bad, PAPER.spec)
+        assert "\n" not in str(err.value)
+    bad = mixed.frame.copy()
+    bad.loc[STEPS + 4, TRANSITION_COLUMN] = "A-B"  # run 1 changes its transition mid-run
+    with pytest.raises(DatasetError, match="run 1 changes its 'transition' mid-run"):
+        validate_dataset(bad, PAPER.spec)
+
+
+def test_a_single_grade_change_dataset_is_labelled():
+    changed = generate_dataset(PAPER.for_transition("F-A"), 2, seed=4, n_steps=STEPS)
+    assert set(changed.frame[TRANSITION_COLUMN]) == {"F-A"}
+    assert changed.metadata["transitions"] == {"generated": ["F-A"]}
+    assert changed.metadata["plant"]["setpoint"] == [0.0, 0.0, 0.0]
+    with pytest.raises(PlantError, match="no grades"):
+        generate_mixed("poly", (), 2)
