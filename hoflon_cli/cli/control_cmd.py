@@ -42,10 +42,12 @@ def control(
     iql: str = options.IQL,
     steps: int = STEPS,
     tag: str = options.TAG,
+    transition: str = options.TRANSITION,
 ) -> None:
     """Run closed-loop evaluation episodes of HOFLON, IQL or the historical PI with frozen artifacts.
 
-    Example: hoflon control --plant poly --artifact latest --policy hoflon --episodes 100
+    Example: hoflon control --plant poly --artifact latest --policy hoflon --episodes 100;
+    on another grade change: hoflon control --plant paper --transition C-F --policy pi
     """
     from hoflon_cli.jobs.control import control as run
 
@@ -54,7 +56,7 @@ def control(
         open_store(ctx), definition, policy, episodes=episodes, seed=seed, jobs=jobs,
         backend=backend, scheduler=scheduler, artifact=artifact, critic=critic, aae=aae,
         iql=iql, solver=solver, config_path=config, profile=profile, steps=steps, tag=tag,
-        progress=progress,
+        progress=progress, transition=transition,
     )  # fmt: skip
     art = result.artifact
     data = {"artifact": art.id, "path": str(art.path), "artifacts": result.models.ids()}
@@ -68,7 +70,11 @@ def _render(spec: Any, result: Any) -> None:
 
     metrics, historical, art = result.metrics, result.historical, result.artifact
     strategy, episodes, seed = art.config["strategy"], metrics["n_episodes"], art.seed
-    title = f"{spec.id}: {strategy}, {episodes} episodes (seed {seed}) vs the historical dataset"
+    change = f" on {art.config['transition']}" if "transition" in art.config else ""
+    title = (
+        f"{spec.id}: {strategy}{change}, {episodes} episodes (seed {seed}) vs the historical "
+        "dataset"
+    )
     table = Table(title=title, title_justify="left")
     for column in ("metric", "mean ± std", "min", "max", "historical mean", "historical best"):
         table.add_column(column, justify="left" if column == "metric" else "right")
@@ -104,6 +110,11 @@ def _render_footer(result: Any) -> None:
         console.print(
             f"safety limits ({', '.join(limits)}): crossed in {v['episodes']} episode(s), "
             f"{v['steps']} step(s)"
+        )
+    if not result.historical and "transition" in result.artifact.config:
+        err_console.print(
+            f"[yellow]{result.models.dataset.id} has no runs of "
+            f"{result.artifact.config['transition']}: no historical figures to compare[/]"
         )
     if metrics["n_not_ok"]:
         err_console.print(

@@ -21,6 +21,7 @@ __all__ = [
     "AAE",
     "IQL",
     "SOLVER",
+    "TRANSITION",
 ]
 
 PLANT = typer.Option(
@@ -65,4 +66,10 @@ AAE = typer.Option(None, "--aae", help="Explicit AAE artifact (vN, tag or id).")
 IQL = typer.Option(None, "--iql", help="Explicit IQL artifact (vN, tag or id).")
 SOLVER = typer.Option(
     None, "--solver", help="HOFLON solver: batched (fast, default) or portfolio (the authors')."
+)
+TRANSITION = typer.Option(
+    None,
+    "--transition",
+    metavar="FROM-TO",
+    help="Grade change of a plant with grades, e.g. C-F (paper: grades A to G) [default: A-D].",
 )

@@ -63,7 +63,10 @@ def _render(definition: Any, summary: dict[str, Any], report: Any) -> None:
     spec = definition.spec
     headers, cells = comparison_cells(spec, summary["table"], summary["best_historical"], 3)
     counts = "/".join(dict.fromkeys(str(row["n_episodes"]) for row in summary["table"]))
-    title = f"{spec.id}: mean ± std over {counts} episodes (historical: {summary['dataset']})"
+    change = f" {definition.transition_label}" if definition.transition else ""
+    title = (
+        f"{spec.id}{change}: mean ± std over {counts} episodes (historical: {summary['dataset']})"
+    )
     console.print(_table(title, headers, cells))
     console.print(_FOOTNOTE, width=100)
     if summary["paper"]["rows"]:
@@ -87,16 +90,18 @@ def report(
         help="Rollout to report, repeatable: a full id (polymerization-cstr/rollout/v3), vN or "
         "a tag. Default: the newest rollout of every strategy.",
     ),
+    transition: str = options.TRANSITION,
 ) -> None:
     """Compare Historical, IQL, HOFLON and PI: the paper's table, figures and provenance.
 
     Writes a report artifact: report.md, a self-contained report.html, figures, summary.json.
 
-    Example: hoflon report --plant poly --rollout v3 --rollout v4
+    Example: hoflon report --plant poly --rollout v3 --rollout v4; on a grade change of the
+    paper machine: hoflon report --plant paper --transition C-F
     """
     from hoflon_cli.jobs.report import report as run
 
-    definition = resolve_plant(ctx, plant)
+    definition = resolve_plant(ctx, plant).for_transition(transition)
     result = run(open_store(ctx), definition, tuple(rollout or ()))
     data = {**result.summary, "artifact": result.artifact.id, "path": str(result.artifact.path)}
     emit(ctx, data, lambda: _render(definition, result.summary, result))

@@ -3,7 +3,9 @@
 It never trains. It picks the models of the strategy (the lineage rule of
 :mod:`hoflon_cli.jobs.models`), builds the policy, runs the episodes through the shared
 closed-loop runner and commits a rollout artifact (every step, per-episode metrics, solve times
-and, for HOFLON, the objective's terms at the chosen action).
+and, for HOFLON, the objective's terms at the chosen action). On a plant with grades the
+episodes run one grade change (``transition``, default the plant's own), recorded in the
+rollout's config.
 """
 
 from __future__ import annotations
@@ -14,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from hoflon_cli.errors import HoflonError
+from hoflon_cli.jobs.data import historical_metrics
 from hoflon_cli.jobs.models import ModelChoice, load_critic_and_aae, load_iql, resolve_models
 from hoflon_cli.jobs.store import Commit, ProgressFactory, no_progress
 from hoflon_cli.plants.definition import PlantDefinition
@@ -127,8 +130,13 @@ def control(
     steps: int | None = None,
     tag: str | None = None,
     progress: ProgressFactory = no_progress,
+    transition: str | None = None,
 ) -> ControlResult:
     """Run ``episodes`` evaluation episodes of a strategy and commit the rollout.
+
+    ``transition`` (``"C-F"``) runs the episodes on that grade change: they start near its
+    first grade, with its second as the set-point; the models are whichever the lineage rule
+    picks (they may have been trained on other changes).
 
     Raises:
         HoflonError: Bad options, missing or mismatched models, a store that cannot take the
@@ -138,6 +146,7 @@ def control(
     from hoflon_cli.evaluate.closed_loop import evaluate
     from hoflon_cli.parallel import check_backend
 
+    plant = plant.for_transition(transition)
     spec = plant.spec
     if strategy not in STRATEGIES:
         raise HoflonError(
@@ -185,12 +194,13 @@ def control(
         "n_episodes": episodes,
         "n_steps": steps or spec.n_steps,
         "seed": seed,
+        **({"transition": plant.transition_label} if plant.transition else {}),
         "jobs": jobs,
         "solver": solver_name,
         "control": config_to_dict(settings) if strategy in ("hoflon", *ORACLES) else None,
         "safety_limits": rollout.metadata.get("safety_limits", []),
     }
-    historical = models.dataset.metrics
+    historical = historical_metrics(models.dataset, plant)
 
     def fill(writer: Any) -> None:
         rollout.frame.to_parquet(writer.path / "steps.parquet", index=False)

@@ -1,8 +1,9 @@
 """Jobs of the historical data: one simulated episode, a generated dataset, reading a dataset.
 
 ``simulate`` runs one episode and writes nothing to the store; ``generate`` simulates the
-behaviour PI over many runs and commits a dataset artifact; ``load_dataset`` resolves a
-``--dataset`` value (a store reference or a Parquet file) for the other jobs.
+behaviour PI over many runs — of one grade change, or of several in one mixed dataset — and
+commits a dataset artifact; ``load_dataset`` resolves a ``--dataset`` value (a store reference
+or a Parquet file) for the other jobs.
 """
 
 from __future__ import annotations
@@ -16,16 +17,22 @@ from hoflon_cli.errors import HoflonError, PlantError, StoreError
 from hoflon_cli.jobs.store import Commit, ProgressFactory, no_progress
 from hoflon_cli.plants.base import PlantSpec
 from hoflon_cli.plants.definition import PlantDefinition
+from hoflon_cli.plants.grades import Transition
 from hoflon_cli.store import Artifact, ArtifactStore
 
 __all__ = [
     "LoadedDataset",
     "SimulationResult",
     "GenerationResult",
+    "MixedRuns",
+    "mixed_runs",
     "simulate",
     "generate",
     "load_dataset",
     "dataset_metrics",
+    "dataset_transitions",
+    "transition_runs",
+    "historical_metrics",
     "PLOT_SUFFIXES",
 ]
 
@@ -114,8 +121,10 @@ def simulate(
     action: str | None = None,
     out: Path | None = None,
     plot: Path | None = None,
+    transition: str | None = None,
 ) -> SimulationResult:
-    """One episode of ``plant`` under the behaviour PI or a constant action.
+    """One episode of ``plant`` (on the grade change ``transition``, e.g. ``"C-F"``) under the
+    behaviour PI or a constant action.
 
     Raises:
         HoflonError: Bad options (checked before simulating), outputs that cannot be written.
@@ -123,6 +132,7 @@ def simulate(
     from hoflon_cli.data.generate import simulate_episode
     from hoflon_cli.evaluate.metrics import episode_metrics
 
+    plant = plant.for_transition(transition)
     spec = plant.spec
     if policy not in ("pi", "constant"):
         raise HoflonError(f"unknown --policy {policy!r} (choose pi or constant)")
@@ -145,6 +155,7 @@ def simulate(
         "plant": spec.id,
         "policy": policy,
         "seed": seed,
+        **({"transition": plant.transition_label} if plant.transition else {}),
         "steps": int(len(frame)),
         "cumulative_reward": float(metrics["cumulative_reward"]),
         "rmse": {name: float(metrics[f"rmse_{name}"]) for name in spec.errors},
@@ -154,7 +165,8 @@ def simulate(
         },
     }
     if out is not None:
-        write_dataset(frame, {"plant": spec.id, "policy": policy, "seed": seed}, out)
+        labels = {"transition": plant.transition_label} if plant.transition else {}
+        write_dataset(frame, {"plant": spec.id, "policy": policy, "seed": seed, **labels}, out)
         summary["out"] = str(out)
     if plot is not None:
         from hoflon_cli.report.figures import save_figure, trajectory_figure
@@ -179,47 +191,188 @@ def dataset_metrics(frame: Any, spec: PlantSpec) -> tuple[dict[str, Any], dict[s
     return metrics, summary
 
 
+@dataclass(frozen=True)
+class MixedRuns:
+    """What ``generate-data --transitions`` asks for, checked (docs/method.md §4.1)."""
+
+    listed: tuple[Transition, ...]
+    """The transitions listed, in order."""
+    held_out: tuple[Transition, ...]
+    """The ones drawn to get no runs."""
+    runs_per_transition: int
+    """Runs of every other transition."""
+
+    @property
+    def generated(self) -> tuple[Transition, ...]:
+        """The transitions that get runs, in list order."""
+        return tuple(t for t in self.listed if t not in self.held_out)
+
+
+def mixed_runs(
+    plant: PlantDefinition,
+    transitions: str,
+    runs_per_transition: int | None,
+    hold_out: int | None,
+    seed: int,
+) -> MixedRuns:
+    """Check the options of a mixed dataset and draw its held-out transitions.
+
+    Raises:
+        HoflonError: A plant without grades, a bad list, a missing or bad count, a hold-out
+            that leaves nothing to generate.
+    """
+    if plant.grades is None:
+        raise PlantError(
+            f"plant {plant.short} has no grades: --transitions is for a plant with grade "
+            "changes (paper)"
+        )
+    listed = plant.grades.parse_list(transitions)
+    if runs_per_transition is None:
+        raise HoflonError("--transitions needs --runs-per-transition N (the runs of each)")
+    if runs_per_transition < 1:
+        raise HoflonError(f"--runs-per-transition must be at least 1, got {runs_per_transition}")
+    held_out = plant.grades.held_out(listed, hold_out or 0, seed)
+    return MixedRuns(listed, held_out, runs_per_transition)
+
+
+def _generation_plan(
+    plant: PlantDefinition,
+    runs: int | None,
+    transition: str | None,
+    transitions: str | None,
+    runs_per_transition: int | None,
+    hold_out: int | None,
+    seed: int,
+) -> tuple[PlantDefinition, int, MixedRuns | None]:
+    """(the task, the number of runs, the mixed runs or None), every option checked."""
+    if transitions is None:
+        for name, value in (
+            ("--runs-per-transition", runs_per_transition),
+            ("--hold-out", hold_out),
+        ):
+            if value is not None:
+                raise HoflonError(f"{name} goes with --transitions")
+        runs = 100 if runs is None else runs
+        if runs < 1:
+            raise HoflonError(f"--runs must be at least 1, got {runs}")
+        return plant.for_transition(transition), runs, None
+    if transition is not None:
+        raise HoflonError("give --transition (one change) or --transitions (several), not both")
+    if runs is not None:
+        raise HoflonError("with --transitions, give --runs-per-transition N instead of --runs")
+    mixed = mixed_runs(plant, transitions, runs_per_transition, hold_out, seed)
+    return plant, mixed.runs_per_transition * len(mixed.generated), mixed
+
+
+def dataset_transitions(artifact: Artifact, plant: PlantDefinition) -> tuple[str, ...]:
+    """The grade changes a dataset artifact has runs of, from its manifest.
+
+    A dataset generated without transitions (or imported) holds the plant's default change;
+    a plant without grades has none.
+    """
+    config = artifact.config
+    if "transitions" in config:
+        held_out = set(config.get("held_out") or ())
+        return tuple(t for t in config["transitions"] if t not in held_out)
+    if "transition" in config:
+        return (str(config["transition"]),)
+    return () if plant.grades is None else (plant.grades.default.label,)
+
+
+def transition_runs(frame: Any, plant: PlantDefinition) -> Any:
+    """The rows of ``frame`` whose run is on the plant's grade change (all rows without grades)."""
+    from hoflon_cli.data.io import run_transitions
+
+    if plant.grades is None:
+        return frame
+    labels = run_transitions(frame, plant.grades.default.label)
+    runs = labels.index[labels == plant.transition_label]
+    return frame[frame["run_id"].isin(runs)].reset_index(drop=True)
+
+
+def historical_metrics(dataset: Artifact, plant: PlantDefinition) -> dict[str, Any]:
+    """The metrics of a dataset's runs of the plant's grade change; {} when it has none.
+
+    A dataset of one change (or a plant without grades): its manifest's metrics, as before
+    grades existed.
+    """
+    held = dataset_transitions(dataset, plant)
+    if plant.grades is None:
+        return dict(dataset.metrics)
+    if plant.transition_label not in held:
+        return {}
+    if len(held) == 1:
+        return dict(dataset.metrics)
+    frame, _ = read_dataset(dataset.file(DATASET_FILE), plant.spec)
+    return dataset_metrics(transition_runs(frame, plant), plant.spec)[0]
+
+
 def generate(
     store: ArtifactStore,
     plant: PlantDefinition,
     *,
-    runs: int = 100,
+    runs: int | None = None,
     seed: int = 0,
     jobs: int = 1,
     backend: str = "local",
     scheduler: str | None = None,
     tag: str | None = None,
     progress: ProgressFactory = no_progress,
+    transition: str | None = None,
+    transitions: str | None = None,
+    runs_per_transition: int | None = None,
+    hold_out: int | None = None,
 ) -> GenerationResult:
-    """Simulate ``runs`` behaviour-PI runs and commit them as a dataset artifact.
+    """Simulate behaviour-PI runs and commit them as a dataset artifact.
+
+    ``runs`` runs (default 100) of the plant's task or of the grade change ``transition``; or,
+    with ``transitions`` (``"all"`` or ``"A-D,C-F"``), ``runs_per_transition`` runs of each
+    listed change but ``hold_out`` of them drawn by the seed (docs/method.md §4.1).
 
     Raises:
-        HoflonError: Bad counts or backend, a plant without a simulator, a store that cannot
-            take the artifact (all before the simulation).
+        HoflonError: Bad counts, transitions or backend, a plant without a simulator, a store
+            that cannot take the artifact (all before the simulation).
     """
-    from hoflon_cli.data.generate import generate_dataset
+    from hoflon_cli.data.generate import generate_dataset, generate_mixed
     from hoflon_cli.parallel import check_backend
 
-    spec = plant.spec
-    if runs < 1:
-        raise HoflonError(f"--runs must be at least 1, got {runs}")
+    task, n_runs, mixed = _generation_plan(
+        plant, runs, transition, transitions, runs_per_transition, hold_out, seed
+    )
+    spec = task.spec
     if jobs < 1:
         raise HoflonError(f"--jobs must be at least 1, got {jobs}")
     check_backend(backend, scheduler)
     if not plant.has_simulator:
         plant.make_simulator()  # the one-line "known through its logs only" error
     commit = Commit(store, "dataset", spec.id, tag)
-    with progress(f"{spec.short}: generating", runs) as advance:
-        generated = generate_dataset(
-            plant, runs, seed, jobs=jobs, progress=advance, backend=backend, scheduler=scheduler
-        )
+    with progress(f"{spec.short}: generating", n_runs) as advance:
+        if mixed is None:
+            generated = generate_dataset(
+                task, n_runs, seed, jobs=jobs, progress=advance, backend=backend,
+                scheduler=scheduler,
+            )  # fmt: skip
+        else:
+            generated = generate_mixed(
+                task, mixed.listed, mixed.runs_per_transition, seed, n_held_out=len(mixed.held_out),
+                jobs=jobs, progress=advance, backend=backend, scheduler=scheduler,
+            )  # fmt: skip
     metrics, summary = dataset_metrics(generated.frame, spec)
-    config = {
+    config: dict[str, Any] = {
         "plant": spec.id,
-        "n_runs": runs,
+        "n_runs": n_runs,
         "seed": seed,
         "policy": generated.metadata.get("policy"),
     }
+    if mixed is not None:
+        config.update(
+            transitions=[t.label for t in mixed.listed],
+            held_out=[t.label for t in mixed.held_out],
+            runs_per_transition=mixed.runs_per_transition,
+        )
+        metrics["transitions"] = [t.label for t in mixed.generated]
+    elif task is not plant:  # a grade change other than the plant's default
+        config["transition"] = task.transition_label
 
     def fill(writer: Any) -> None:
         write_dataset(generated.frame, generated.metadata, writer.path / DATASET_FILE)

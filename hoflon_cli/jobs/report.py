@@ -5,6 +5,11 @@ were evaluated against (the rollouts' lineage, else the newest dataset) and the 
 used. :func:`report` gathers and verifies them, reads their files and commits a report
 artifact written by :func:`hoflon_cli.report.build.write_report` — so a failure at any point
 leaves the store unchanged.
+
+On a plant with grades a report is about one grade change (the plant's default unless
+``transition`` names another): only rollouts of that change are selected (a rollout that
+records none ran the default), and the Historical rows are the dataset's runs of that change —
+from the rollouts' dataset if it has any, else from the newest dataset that does.
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ from typing import Any
 import pandas as pd
 
 from hoflon_cli.errors import ArtifactError, HoflonError, StoreError
+from hoflon_cli.jobs.data import dataset_transitions, transition_runs
 from hoflon_cli.jobs.store import Commit
 from hoflon_cli.plants.base import PlantSpec
 from hoflon_cli.plants.definition import PlantDefinition
@@ -38,7 +44,14 @@ from hoflon_cli.report.summary import (
 )
 from hoflon_cli.store import Artifact, ArtifactStore, parse_artifact_id
 
-__all__ = ["Report", "missing_message", "gather_inputs", "load_rollout", "report"]
+__all__ = [
+    "Report",
+    "missing_message",
+    "rollout_transition",
+    "gather_inputs",
+    "load_rollout",
+    "report",
+]
 
 
 @dataclass(frozen=True)
@@ -60,8 +73,11 @@ class Report:
         return self.artifact.file(REPORT_MARKDOWN)
 
 
-def missing_message(store: ArtifactStore, spec: PlantSpec) -> str:
+def missing_message(store: ArtifactStore, plant: PlantDefinition | PlantSpec) -> str:
     """The one-line "nothing to report" error naming the commands still to run."""
+    spec = plant.spec if isinstance(plant, PlantDefinition) else plant
+    change = getattr(plant, "transition", None)
+    on = "" if change is None or change == _default(plant) else f" --transition {change}"
     short = spec.short
     steps = []
     if store.latest("dataset", spec.id, verify=False) is None:
@@ -69,8 +85,9 @@ def missing_message(store: ArtifactStore, spec: PlantSpec) -> str:
     for kind in ("critic", "aae"):
         if store.latest(kind, spec.id, verify=False) is None:
             steps.append(f"hoflon train-{kind} --plant {short}")
-    steps.append(f"hoflon control --plant {short} --policy hoflon")
-    return f"nothing to report for {short}: no rollout yet — run: " + ", then ".join(steps)
+    steps.append(f"hoflon control --plant {short}{on} --policy hoflon")
+    what = f"{short}{f' on {change}' if on else ''}"
+    return f"nothing to report for {what}: no rollout yet — run: " + ", then ".join(steps)
 
 
 def _lineage_ids(artifact: Artifact, kind: str) -> list[str]:
@@ -100,15 +117,33 @@ def _resolve_named(
         return None
 
 
-def _select_rollouts(store: ArtifactStore, spec: PlantSpec, refs: Sequence[str]) -> list[Artifact]:
+def rollout_transition(artifact: Artifact, plant: PlantDefinition) -> str | None:
+    """The grade change a rollout ran (its config's; none recorded: the plant's default)."""
+    if plant.grades is None:
+        return None
+    return str(artifact.config.get("transition") or plant.grades.default.label)
+
+
+def _select_rollouts(
+    store: ArtifactStore, plant: PlantDefinition, refs: Sequence[str]
+) -> list[Artifact]:
+    spec, wanted = plant.spec, plant.transition_label
     if refs:
         chosen: dict[str, Artifact] = {}
         for ref in refs:
             artifact = store.resolve(ref, kind="rollout", plant=spec.id)
+            ran = rollout_transition(artifact, plant)
+            if ran != wanted:
+                raise HoflonError(
+                    f"rollout {artifact.id} ran {ran}, the report is on {wanted} "
+                    f"(give --transition {ran})"
+                )
             chosen.setdefault(artifact.id, artifact)
         return list(chosen.values())
     newest: dict[str, Artifact] = {}
     for artifact in store.list(kind="rollout", plant=spec.id):
+        if rollout_transition(artifact, plant) != wanted:
+            continue
         strategy = rollout_strategy(artifact)
         if strategy not in newest or artifact.version > newest[strategy].version:
             newest[strategy] = artifact
@@ -172,10 +207,12 @@ def gather_inputs(
     """
     spec = plant.spec
     warnings: list[str] = []
-    rollouts = _select_rollouts(store, spec, rollout_refs)
+    rollouts = _select_rollouts(store, plant, rollout_refs)
     if not rollouts:
-        raise HoflonError(missing_message(store, spec))
-    dataset = _choose_dataset(store, spec, rollouts, warnings)
+        raise HoflonError(missing_message(store, plant))
+    dataset = _historical_dataset(
+        store, plant, _choose_dataset(store, spec, rollouts, warnings), warnings
+    )
     models: dict[str, tuple[Artifact, ...]] = {}
     for kind in MODEL_KINDS:
         found: dict[str, Artifact] = {}
@@ -195,7 +232,31 @@ def gather_inputs(
         models=models,
         selection="explicit" if rollout_refs else "newest per strategy",
         warnings=tuple(warnings),
-        stress=_select_stress(store, spec),
+        stress=_select_stress(store, spec) if plant.transition == _default(plant) else (),
+    )
+
+
+def _default(plant: PlantDefinition) -> Any:
+    return None if plant.grades is None else plant.grades.default
+
+
+def _historical_dataset(
+    store: ArtifactStore, plant: PlantDefinition, chosen: Artifact, warnings: list[str]
+) -> Artifact:
+    """The rollouts' dataset if it has runs of the plant's grade change, else the newest that
+    does (with a warning); HoflonError if none does."""
+    wanted = plant.transition_label
+    if plant.grades is None or wanted in dataset_transitions(chosen, plant):
+        return chosen
+    for artifact in sorted(store.list(kind="dataset", plant=plant.id), key=lambda a: -a.version):
+        if wanted in dataset_transitions(artifact, plant):
+            warnings.append(
+                f"{chosen.id} has no runs of {wanted}; Historical uses those of {artifact.id}"
+            )
+            return store.resolve(artifact.id, kind="dataset")
+    raise HoflonError(
+        f"no dataset of {plant.short} has runs of {wanted} to compare with — run: hoflon "
+        f"generate-data --plant {plant.short} --transition {wanted}"
     )
 
 
@@ -261,12 +322,16 @@ def _model_figures(inputs: ReportInputs) -> dict[str, tuple[str, Path]]:
 
 
 def report(
-    store: ArtifactStore, plant: PlantDefinition, rollout_refs: Sequence[str] = ()
+    store: ArtifactStore,
+    plant: PlantDefinition,
+    rollout_refs: Sequence[str] = (),
+    transition: str | None = None,
 ) -> Report:
     """Gather, summarize, draw and commit a report artifact of ``plant``.
 
     The artifact holds ``report.md``, ``report.html`` (self-contained), the PNG figures and
-    ``summary.json``; its parents are every artifact the report read.
+    ``summary.json``; its parents are every artifact the report read. ``transition``: the grade
+    change the report is on (module docstring).
 
     Raises:
         HoflonError: nothing to report; StoreError/ArtifactError/DatasetError for bad inputs.
@@ -274,10 +339,12 @@ def report(
     from hoflon_cli.data.io import DATASET_FILE, read_dataset
     from hoflon_cli.report.build import report_metrics, write_report
 
+    plant = plant.for_transition(transition)
     spec = plant.spec
     inputs = gather_inputs(store, plant, rollout_refs)
     commit = Commit(store, "report", spec.id)
     historical, _ = read_dataset(inputs.dataset.file(DATASET_FILE), spec)
+    historical = transition_runs(historical, plant)
     labels = rollout_labels(list(inputs.rollouts))
     rollouts = [
         load_rollout(artifact, spec, label)
@@ -288,6 +355,7 @@ def report(
         "selection": inputs.selection,
         "rollouts": [r.artifact.id for r in rollouts],
         "dataset": inputs.dataset.id,
+        **({"transition": plant.transition_label} if plant.transition else {}),
     }
     written: dict[str, Any] = {}
 
