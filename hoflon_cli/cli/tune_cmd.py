@@ -63,6 +63,8 @@ def tune(
     ctx: typer.Context,
     plant: str = options.PLANT,
     artifact: str = ARTIFACT,
+    critic: str = options.CRITIC,
+    aae: str = options.AAE,
     space: str = SPACE,
     trials: int = TRIALS,
     episodes: int = EPISODES,
@@ -88,23 +90,27 @@ def tune(
     definition = resolve_plant(ctx, plant)
     result = run(
         open_store(ctx), definition, trials=trials, space=space, artifact=artifact,
+        critic=critic, aae=aae,
         episodes=episodes, seed=seed, jobs=jobs, backend=backend, scheduler=scheduler,
         batch_size=batch_size, startup_trials=startup_trials, config_path=config,
         profile=profile, steps=steps, resume=resume, write_config=write_config, tag=tag,
         progress=progress,
     )  # fmt: skip
+    emit(ctx, _data(result), lambda: _render(result))
+
+
+def _data(result: Any) -> dict[str, Any]:
     art = result.artifact
-    data = {
+    return {
         "artifact": art.id, "path": str(art.path), "best": result.best,
         "n_trials": len(result.trials), "n_new_trials": result.n_new,
         "command": art.config["command"],
         "config": str(result.config_path) if result.config_path else None,
         "trials": result.trials.to_dict("records"),
     }  # fmt: skip
-    emit(ctx, data, lambda: _render(result))
 
 
-def _render(result: Any) -> None:
+def _table(result: Any) -> Any:
     from rich.table import Table
 
     art, table, best = result.artifact, result.trials, result.best
@@ -133,9 +139,15 @@ def _render(result: Any) -> None:
             "–" if failed else f"{row['reward_min']:.1f}",
             *[_cell(row[n]) for n in names],
         )
+    return out, len(shown) < len(table)
+
+
+def _render(result: Any) -> None:
+    art, best = result.artifact, result.best
+    out, cut = _table(result)
     console.print(out)
-    if len(shown) < len(table):
-        console.print(f"the 15 best of {len(table)} trials; every trial is in trials.parquet")
+    if cut:
+        console.print(f"the 15 best of {len(result.trials)} trials; all are in trials.parquet")
     if best is None:
         err_console.print("[yellow]every trial failed: no settings chosen[/]")
     else:

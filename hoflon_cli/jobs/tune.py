@@ -37,11 +37,9 @@ must come out as stored (otherwise — another Optuna version, say — the resum
 Not guaranteed: the same study across Optuna versions, or across library versions that change
 an episode's numbers (numba, XGBoost, torch).
 
-The artifact (kind ``tuning``): ``trials.parquet``, ``episodes.parquet`` (every trial's
-reward in every episode), ``space.toml`` (the space as given), ``config.toml`` (the best
-trial's settings as a complete ``[control]`` table, which ``hoflon control --config`` takes)
-and ``summary.json`` (the best trial and the commands). No wall times, so the same seed gives
-the same bytes.
+The artifact (kind ``tuning``, no wall times: same seed, same bytes): ``trials.parquet``,
+``episodes.parquet`` (each trial's reward in each episode), ``space.toml``, ``config.toml``
+(the best trial's complete ``[control]`` table, for ``hoflon control --config``), ``summary.json``.
 """
 
 from __future__ import annotations
@@ -248,12 +246,6 @@ class _Study:
     base_options: dict[str, Any]
 
 
-def _check_counts(**counts: int | None) -> None:
-    for name, value in counts.items():
-        if value is not None and value < 1:
-            raise HoflonError(f"--{name} must be at least 1, got {value}")
-
-
 def _new_study(store: ArtifactStore, plant: PlantDefinition, options: dict[str, Any]) -> _Study:
     import pandas as pd
 
@@ -263,7 +255,8 @@ def _new_study(store: ArtifactStore, plant: PlantDefinition, options: dict[str, 
         plant, "hoflon", config_path=options["config_path"], profile=options["profile"]
     )
     space = load_space(options["space"], plant, base)
-    models = resolve_models(store, plant.spec, "hoflon", artifact=options["artifact"] or "latest")
+    models = resolve_models(store, plant.spec, "hoflon", artifact=options["artifact"] or "latest",
+                            critic=options["critic"], aae=options["aae"])  # fmt: skip
     return _Study(
         space=space,
         base=base,
@@ -272,9 +265,9 @@ def _new_study(store: ArtifactStore, plant: PlantDefinition, options: dict[str, 
         seed=options["seed"] if options["seed"] is not None else 0,
         steps=options["steps"],
         batch_size=options["batch_size"] or DEFAULT_BATCH_SIZE,
-        startup=options["startup_trials"]
-        if options["startup_trials"] is not None
-        else DEFAULT_STARTUP_TRIALS,
+        startup=DEFAULT_STARTUP_TRIALS
+        if options["startup_trials"] is None
+        else options["startup_trials"],  # fmt: skip
         trials=pd.DataFrame(),
         episode_rows=pd.DataFrame(),
         parent=None,
@@ -300,12 +293,10 @@ def _resumed_study(
 
     parent = store.resolve(ref, kind="tuning", plant=plant.spec.id)
     stored = parent.config
-    for name in ("artifact", "config_path", "profile", "space"):
+    for name in ("artifact", "critic", "aae", "config_path", "profile", "space"):
         if options[name] is not None:
-            raise HoflonError(
-                f"--resume keeps the study's {name.replace('_path', '')}: drop "
-                f"--{name.replace('_path', '')}"
-            )
+            flag = name.replace("_path", "")
+            raise HoflonError(f"--resume keeps the study's {flag}: drop --{flag}")
     for name, (key, flag) in _KEPT.items():
         if options[name] is not None and options[name] != stored[key]:
             raise HoflonError(
@@ -313,9 +304,8 @@ def _resumed_study(
                 "(a resumed study keeps it)"
             )
     base = control_config_from_dict(stored["base_control"])
-    text = parent.file("space.toml").read_text(encoding="utf-8")
     space = load_space(parent.file("space.toml"), plant, base)
-    space = dataclasses.replace(space, text=text, source=stored["space_source"])
+    space = dataclasses.replace(space, source=stored["space_source"])
     ids = stored["artifacts"]
     models = resolve_models(store, plant.spec, "hoflon", critic=ids["critic"], aae=ids["aae"])
     return _Study(
@@ -362,6 +352,8 @@ def tune(
     trials: int,
     space: str | Path | None = None,
     artifact: str | None = None,
+    critic: str | None = None,
+    aae: str | None = None,
     episodes: int | None = None,
     seed: int | None = None,
     jobs: int = 1,
@@ -390,14 +382,18 @@ def tune(
 
     from hoflon_cli.parallel import check_backend, run_chunks
 
-    _check_counts(trials=trials, episodes=episodes, jobs=jobs, steps=steps,
-                  **{"batch-size": batch_size})  # fmt: skip
+    counts = {"trials": trials, "episodes": episodes, "jobs": jobs, "steps": steps,
+              "batch-size": batch_size}  # fmt: skip
+    for name, value in counts.items():
+        if value is not None and value < 1:
+            raise HoflonError(f"--{name} must be at least 1, got {value}")
     if startup_trials is not None and startup_trials < 0:
         raise HoflonError(f"--startup-trials must not be negative, got {startup_trials}")
     check_backend(backend, scheduler)
     check_config_path(write_config)
     options = {
-        "space": space, "artifact": artifact, "episodes": episodes, "seed": seed,
+        "space": space, "artifact": artifact, "critic": critic, "aae": aae, "seed": seed,
+        "episodes": episodes,
         "steps": steps, "batch_size": batch_size, "startup_trials": startup_trials,
         "config_path": config_path, "profile": profile,
     }  # fmt: skip
@@ -476,7 +472,8 @@ def _best(rows: list[dict[str, Any]]) -> dict[str, Any] | None:
 def _command(plant: PlantDefinition, study: _Study, n_trials: int) -> str:
     """The ``hoflon tune`` command that runs this study from scratch."""
     parts = [
-        "hoflon tune", f"--plant {plant.short}", f"--artifact {study.models.dataset.id}",
+        "hoflon tune", f"--plant {plant.short}", f"--critic {study.models.critic.id}",  # type: ignore[union-attr]
+        f"--aae {study.models.aae.id}",  # type: ignore[union-attr]
         f"--space {study.space.source}", f"--trials {n_trials}", f"--episodes {study.episodes}",
         f"--seed {study.seed}", f"--batch-size {study.batch_size}",
         f"--startup-trials {study.startup}",

@@ -5,6 +5,7 @@ spaces or options fail in one line storing nothing."""
 from __future__ import annotations
 
 import math
+import shlex
 import sys
 from pathlib import Path
 
@@ -165,6 +166,13 @@ def test_the_chosen_settings_round_trip_through_control(
     assert control == config_to_dict(best)
     text = written.read_text(encoding="utf-8")
     assert f"Redo: {data['command']}" in text and "hoflon tune --plant paper" in text
+    # the stored command redoes the study
+    assert "--critic paper-machine/critic/v1 --aae paper-machine/aae/v1" in data["command"]
+    redo = cli.json_out(cli(store, *shlex.split(data["command"])[1:], json=True))
+    redone = ArtifactStore(store).resolve(redo["artifact"])
+    assert (redone.path / "trials.parquet").read_bytes() == (
+        art.path / "trials.parquet"
+    ).read_bytes()
     # the stored table replays into an Optuna study with the same best trial
     study = replay_study(
         load_space(space, PAPER, base), pd.read_parquet(art.path / "trials.parquet")
