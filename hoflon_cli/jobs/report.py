@@ -76,8 +76,8 @@ class Report:
 def missing_message(store: ArtifactStore, plant: PlantDefinition | PlantSpec) -> str:
     """The one-line "nothing to report" error naming the commands still to run."""
     spec = plant.spec if isinstance(plant, PlantDefinition) else plant
-    change = getattr(plant, "transition", None)
-    on = "" if change is None or change == _default(plant) else f" --transition {change}"
+    change = _other_change(plant) if isinstance(plant, PlantDefinition) else None
+    on = f" --transition {change}" if change else ""
     short = spec.short
     steps = []
     if store.latest("dataset", spec.id, verify=False) is None:
@@ -86,7 +86,7 @@ def missing_message(store: ArtifactStore, plant: PlantDefinition | PlantSpec) ->
         if store.latest(kind, spec.id, verify=False) is None:
             steps.append(f"hoflon train-{kind} --plant {short}")
     steps.append(f"hoflon control --plant {short}{on} --policy hoflon")
-    what = f"{short}{f' on {change}' if on else ''}"
+    what = f"{short} on {change}" if change else short
     return f"nothing to report for {what}: no rollout yet — run: " + ", then ".join(steps)
 
 
@@ -234,6 +234,13 @@ def gather_inputs(
         warnings=tuple(warnings),
         stress=_select_stress(store, spec) if plant.transition == _default(plant) else (),
     )
+
+
+def _other_change(plant: PlantDefinition) -> str | None:
+    """The label of the plant's grade change if it is not the default one, else None."""
+    if plant.transition is None or plant.transition == _default(plant):
+        return None
+    return plant.transition.label
 
 
 def _default(plant: PlantDefinition) -> Any:

@@ -443,13 +443,17 @@ class _GradeChangeSimulator:
 
 
 def _grade_change(definition: PlantDefinition, transition: Transition) -> PlantDefinition:
-    """The paper machine on ``transition``: set-point, start state and the PI's inputs."""
+    """The paper machine on ``transition``: set-point, start state and the PI's inputs.
+
+    The paper's reported numbers are of A -> D only: another change has none.
+    """
     bias = PAPER_GRADES.inputs[transition.start]
     return replace(
         definition,
         spec=transition_spec(transition),
         behaviour=replace(PAPER_PI, bias=bias),
         simulator=_GradeChangeSimulator(transition),
+        reference=definition.reference if transition == _DEFAULT_TRANSITION else None,
         transition=transition,
     )
 

@@ -14,6 +14,7 @@ from hoflon_cli.data.generate import generate_dataset
 from hoflon_cli.data.rollout import run_episodes
 from hoflon_cli.errors import PlantError
 from hoflon_cli.plants import PAPER, POLY
+from hoflon_cli.plants.check import check_plant
 from hoflon_cli.plants.grades import Transition, steady_state_inputs
 from hoflon_cli.plants.paper import (
     A_MATRIX,
@@ -57,6 +58,7 @@ def test_grade_a_is_the_nominal_operating_point_exactly():
 def test_a_to_d_built_by_the_grade_machinery_is_todays_benchmark_bit_for_bit():
     built = PAPER_GRADES.scenario(PAPER, Transition("A", "D"))
     assert built is not PAPER and built.simulator is not PAPER.simulator
+    assert built.reference is PAPER.reference and built.spec is PAPER.spec
     ours = generate_dataset(built, 3, seed=7, n_steps=40).frame
     today = generate_dataset(PAPER, 3, seed=7, n_steps=40).frame
     assert ours.equals(today)
@@ -96,6 +98,7 @@ def test_a_grade_change_starts_at_rest_at_its_start_grade(start, target):
     assert changed.transition == Transition(start, target) and changed.id == PAPER.id
     assert changed.spec.setpoint == PAPER_GRADES.setpoints[target]
     assert changed.behaviour.bias == PAPER_GRADES.inputs[start]
+    assert changed.reference is None  # the paper's numbers are of A -> D
     # noise-free, no initial perturbation, the start grade's inputs held: it stays at rest
     sim = changed.make_simulator(n_steps=30, x0_low=0.0, x0_high=0.0, noise_low=1.0, noise_high=1.0)
     held = ConstantPolicy(changed, list(PAPER_GRADES.inputs[start]))
@@ -105,6 +108,11 @@ def test_a_grade_change_starts_at_rest_at_its_start_grade(start, target):
     # the reward's set-point is the target grade
     error = np.subtract(changed.spec.setpoint, expected)
     np.testing.assert_allclose(traj.errors[0, 0], error, atol=1e-9)
+
+
+@pytest.mark.parametrize("label", ["C-A", "B-G"])
+def test_a_grade_change_meets_the_plant_contract(label):
+    check_plant(PAPER.for_transition(label))
 
 
 def test_the_initial_state_is_the_start_grade_plus_the_usual_draw():
