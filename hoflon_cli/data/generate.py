@@ -276,6 +276,8 @@ def simulate_episode(
 ) -> pd.DataFrame:
     """One episode as a dataset-shaped frame (``spec.columns``, run_id 0), for ``hoflon simulate``.
 
+    A grade change other than the plant's default adds the ``transition`` column.
+
     Arguments as :func:`simulate_trajectories`.
     """
     traj = simulate_trajectories(
@@ -286,7 +288,11 @@ def simulate_episode(
         n_steps=n_steps,
         plant_params=plant_params,
     )
-    return traj.to_pandas(run_ids=[0])
+    frame = traj.to_pandas(run_ids=[0])
+    definition = get_plant(plant)
+    if not _is_default(definition):  # labelled as a dataset of that change would be
+        frame[TRANSITION_COLUMN] = definition.transition_label
+    return frame
 
 
 def simulate_trajectories(

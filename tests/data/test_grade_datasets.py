@@ -120,6 +120,9 @@ def test_bad_transition_columns_are_refused_in_one_line(mixed):
 def test_a_single_grade_change_dataset_is_labelled():
     changed = generate_dataset(PAPER.for_transition("F-A"), 2, seed=4, n_steps=STEPS)
     assert set(changed.frame[TRANSITION_COLUMN]) == {"F-A"}
+    episode = simulate_episode(PAPER.for_transition("F-A"), seed=4, n_steps=STEPS)
+    pd.testing.assert_frame_equal(episode, changed.frame.iloc[:STEPS])
+    assert TRANSITION_COLUMN not in simulate_episode(PAPER, seed=4, n_steps=STEPS).columns
     assert changed.metadata["transitions"] == {"generated": ["F-A"]}
     assert changed.metadata["plant"]["setpoint"] == [0.0, 0.0, 0.0]
     with pytest.raises(PlantError, match="no grades"):

@@ -105,8 +105,11 @@ def test_transition_a_d_is_the_default_bit_for_bit(store, cli) -> None:
     plain = cli.json_out(cli(store, *simulate, json=True))
     named = cli.json_out(cli(store, *simulate, "--transition", "A-D", json=True))
     assert plain == named and plain["transition"] == "A-D"
-    other = cli.json_out(cli(store, *simulate, "--transition", "G-A", json=True))
+    out = store.parent / "g-a.parquet"
+    other = cli.json_out(cli(store, *simulate, "--transition", "G-A", "--out", str(out), json=True))
     assert other["cumulative_reward"] != plain["cumulative_reward"]
+    frame, metadata = read_dataset(out, PAPER.spec)
+    assert set(frame[TRANSITION_COLUMN]) == {"G-A"} and metadata["transition"] == "G-A"
 
 
 @pytest.mark.parametrize(
