@@ -453,7 +453,7 @@ def _grade_change(definition: PlantDefinition, transition: Transition) -> PlantD
         spec=transition_spec(transition),
         behaviour=replace(PAPER_PI, bias=bias),
         simulator=_GradeChangeSimulator(transition),
-        reference=definition.reference if transition == _DEFAULT_TRANSITION else None,
+        reference=PAPER.reference if transition == _DEFAULT_TRANSITION else None,
         transition=transition,
     )
 

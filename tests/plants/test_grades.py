@@ -59,6 +59,8 @@ def test_a_to_d_built_by_the_grade_machinery_is_todays_benchmark_bit_for_bit():
     built = PAPER_GRADES.scenario(PAPER, Transition("A", "D"))
     assert built is not PAPER and built.simulator is not PAPER.simulator
     assert built.reference is PAPER.reference and built.spec is PAPER.spec
+    back = PAPER.for_transition("C-F").for_transition("A-D")
+    assert back.reference is PAPER.reference and back.behaviour == PAPER.behaviour
     ours = generate_dataset(built, 3, seed=7, n_steps=40).frame
     today = generate_dataset(PAPER, 3, seed=7, n_steps=40).frame
     assert ours.equals(today)
