@@ -21,7 +21,7 @@ EPISODES = typer.Option(100, "--episodes", "-n", help="Number of evaluation epis
 EVAL_SEED = typer.Option(
     0, "--seed", help="Evaluation root seed (streams disjoint from any dataset's)."
 )
-STEPS = typer.Option(None, "--steps", help="Episode length [default: the plant's horizon].")
+STEPS = typer.Option(None, "--steps", help="Episode length \\[default: the plant's horizon].")
 
 
 def control(

@@ -34,7 +34,7 @@ def simulate(
     ctx: typer.Context,
     plant: str = PLANT,
     policy: str = typer.Option("pi", "--policy", help="Behaviour: pi (historical PI) or constant."),
-    steps: int = typer.Option(None, "--steps", help="Steps [default: the plant's horizon]."),
+    steps: int = typer.Option(None, "--steps", help="Steps \\[default: the plant's horizon]."),
     seed: int = typer.Option(
         0, "--seed", help="Seed: same seed, same episode (= run 0 of generate-data --seed S)."
     ),
@@ -77,10 +77,10 @@ def generate_data(
     ctx: typer.Context,
     plant: str = PLANT,
     runs: int = typer.Option(
-        None, "--runs", help="Number of historical runs (episodes) [default: 100]."
+        None, "--runs", help="Number of historical runs (episodes) \\[default: 100]."
     ),
     seed: int = typer.Option(
-        0, "--seed", help="Root seed; run r uses SeedSequence(seed).spawn(runs)[r]."
+        0, "--seed", help="Root seed: run r draws from child r of SeedSequence(seed)."
     ),
     jobs: int = options.JOBS,
     tag: str = options.TAG,

@@ -28,7 +28,7 @@ ENDPOINT = typer.Option(
     ..., "--endpoint", "-e", help="The plant's server: opc.tcp://HOST:PORT/PATH."
 )
 TAGS = typer.Option(
-    None, "--tags", help="Tag map .toml [default: the plant's own (shipped, or its [opcua])]."
+    None, "--tags", help="Tag map .toml \\[default: the plant's own (shipped, or its \\[opcua])]."
 )
 MODE = typer.Option(
     "shadow", "--mode", help="shadow: publish recommendations, write no MV; control: write them."
@@ -36,7 +36,7 @@ MODE = typer.Option(
 CLOCK = typer.Option(
     1.0, "--clock", help="Real-time factor: the sampling period is the plant's dt / FACTOR."
 )
-SAMPLES = typer.Option(None, "--samples", help="Stop after this many samples [default: run on].")
+SAMPLES = typer.Option(None, "--samples", help="Stop after this many samples \\[default: run on].")
 INSECURE = typer.Option(
     False, "--insecure", help="No security at all (localhost demos only; never on a plant)."
 )
@@ -142,9 +142,11 @@ def _render_serve(result: Any) -> None:
 
 SEED = typer.Option(0, "--seed", help="Evaluation root seed (the episodes of hoflon control).")
 EPISODE = typer.Option(0, "--episode", help="Which evaluation episode of the seed.")
-STEPS = typer.Option(None, "--steps", help="Episode length [default: the plant's horizon].")
+STEPS = typer.Option(None, "--steps", help="Episode length \\[default: the plant's horizon].")
 PLANT_CLOCK = typer.Option(
-    None, "--clock", help="Step every dt / FACTOR seconds [default: when the service has written]."
+    None,
+    "--clock",
+    help="Step every dt / FACTOR seconds \\[default: when the service has written].",
 )
 PORT = typer.Option(4840, "--port", help="Port on 127.0.0.1.")
 TRUST = typer.Option(None, "--trust", help="A trusted client certificate or a folder of them.")

@@ -38,7 +38,7 @@ DATASET = typer.Option(
     help="Dataset: latest, vN, a tag, an artifact id, or a .parquet file.",
 )
 CONFIG: Path = typer.Option(
-    None, "--config", "-c", help="TOML file whose [section] tables override the defaults."
+    None, "--config", "-c", help="TOML file whose \\[section] tables override the defaults."
 )
 SEED = typer.Option(0, "--seed", help="Seed (same seed, same result).")
 PROFILE = typer.Option(
@@ -71,5 +71,5 @@ TRANSITION = typer.Option(
     None,
     "--transition",
     metavar="FROM-TO",
-    help="Grade change of a plant with grades, e.g. C-F (paper: grades A to G) [default: A-D].",
+    help="Grade change of a plant with grades, e.g. C-F (paper: grades A to G) \\[default: A-D].",
 )

@@ -38,7 +38,7 @@ LAYOUT = typer.Option(
     None,
     "--layout",
     help="A built-in plant's log layout: authors-poly, authors-paper or hoflon "
-    "[default: recognised from the header].",
+    "\\[default: recognised from the header].",
 )
 RECOMPUTE = typer.Option(
     None,
@@ -122,7 +122,7 @@ def _render_import(result: Any, input_path: Path, tag: str | None) -> None:
 
 
 RUNS = typer.Option(
-    None, "--runs", help="Logged runs to replay: '0,3,7-9' or 'last:5' [default: all]."
+    None, "--runs", help="Logged runs to replay: '0,3,7-9' or 'last:5' \\[default: all]."
 )
 PERCENTILE = typer.Option(
     99.0,
@@ -133,7 +133,7 @@ THRESHOLD = typer.Option(
     None, "--threshold", help="An explicit far-off threshold on φ_lat (overrides)."
 )
 PLOT_RUN = typer.Option(
-    None, "--plot-run", help="Run shown in the figures [default: the first replayed]."
+    None, "--plot-run", help="Run shown in the figures \\[default: the first replayed]."
 )
 LOGS = typer.Option(
     "latest", "--dataset", "-d", help="Logs to replay: latest, vN, a tag, an id or a .parquet."

@@ -21,7 +21,7 @@ POLICIES = typer.Option(
     None,
     "--policies",
     help="Strategies, comma-separated (hoflon, iql, pi, oracle, hoflon-supervised) "
-    "[default: hoflon,iql,pi,oracle].",
+    "\\[default: hoflon,iql,pi,oracle].",
     show_default=False,
 )
 SUPERVISED = typer.Option(
@@ -29,12 +29,12 @@ SUPERVISED = typer.Option(
 )
 EPISODES = typer.Option(100, "--episodes", "-n", help="Number of perturbed evaluation episodes.")
 EVAL_SEED = typer.Option(0, "--seed", help="Evaluation root seed (the perturbations follow it).")
-STEPS = typer.Option(None, "--steps", help="Episode length [default: the plant's horizon].")
+STEPS = typer.Option(None, "--steps", help="Episode length \\[default: the plant's horizon].")
 ORACLE_EPISODES = typer.Option(
     None,
     "--oracle-episodes",
     help="Run the oracle on the first N episodes only (its ceiling is costly on the CSTR, where "
-    "every perturbed episode needs its own plans) [default: all].",
+    "every perturbed episode needs its own plans) \\[default: all].",
     show_default=False,
 )
 KEEP_STEPS = typer.Option(False, "--keep-steps", help="Also store every step of every episode.")

@@ -17,40 +17,44 @@ ARTIFACT = typer.Option(
     "--artifact",
     "-a",
     help="Models: latest (the newest critic + AAE of one dataset) or a dataset ref (vN, tag, id) "
-    "[default: latest; with --resume, the study's].",
+    "\\[default: latest; with --resume, the study's].",
     show_default=False,
 )
 SPACE = typer.Option(
     None,
     "--space",
     help="Search space: a TOML file, or poly / paper (the shipped spaces, hoflon_cli/configs/tune) "
-    "[default: the plant's shipped space].",
+    "\\[default: the plant's shipped space].",
     show_default=False,
 )
 TRIALS = typer.Option(..., "--trials", "-t", help="Trials to run (with --resume: more trials).")
 EPISODES = typer.Option(
-    None, "--episodes", "-n", help="Validation episodes per trial [default: 4].", show_default=False
+    None,
+    "--episodes",
+    "-n",
+    help="Validation episodes per trial \\[default: 4].",
+    show_default=False,
 )
 SEED = typer.Option(
     None,
     "--seed",
-    help="Root seed of the validation episodes and the sampler [default: 0].",
+    help="Root seed of the validation episodes and the sampler \\[default: 0].",
     show_default=False,
 )
 BATCH = typer.Option(
     None,
     "--batch-size",
     help="Trials asked together and run in parallel; the study depends on it, not on --jobs "
-    "[default: 4].",
+    "\\[default: 4].",
     show_default=False,
 )
 STARTUP = typer.Option(
     None,
     "--startup-trials",
-    help="Seeded random trials before TPE models the results [default: 10].",
+    help="Seeded random trials before TPE models the results \\[default: 10].",
     show_default=False,
 )
-STEPS = typer.Option(None, "--steps", help="Episode length [default: the plant's horizon].")
+STEPS = typer.Option(None, "--steps", help="Episode length \\[default: the plant's horizon].")
 RESUME = typer.Option(
     None, "--resume", help="Continue the study of this tuning artifact (vN, tag or id)."
 )

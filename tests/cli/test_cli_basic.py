@@ -71,6 +71,17 @@ def test_every_command_has_help_with_an_example(path: tuple[str, ...]) -> None:
         assert sub in text  # a group's help lists its subcommands
 
 
+@pytest.mark.parametrize("path", list(ALL), ids=[" ".join(p) for p in ALL])
+def test_bracketed_help_text_is_shown_not_taken_for_markup(path: tuple[str, ...]) -> None:
+    # the app renders help with rich markup: an unescaped "[default: 4]" vanishes from --help
+    result = runner.invoke(app, [*path, "--help"])
+    text = _text(result.output)
+    for param in ALL[path].params:
+        shown = _text((param.help or "").replace("\\[", "["))
+        if "[" in shown:
+            assert shown in text, f"{param.name}: {shown!r} not in the help"
+
+
 def test_version() -> None:
     result = runner.invoke(app, ["--version"])
     assert result.exit_code == 0
