@@ -61,11 +61,22 @@ def control_settings(
         settings = load_config(OracleConfig, plant, "oracle", path=config_path, profile=profile)
         if strategy == "oracle-unconstrained":
             settings = dataclasses.replace(settings, honour_limits=False)
-        return settings
+        return _at_rest(plant, settings, "initial_plan")
     settings = load_config(ControlConfig, plant, "control", path=config_path, profile=profile)
     if solver is not None:
         settings = dataclasses.replace(settings, solver=solver)
-    return settings
+    return _at_rest(plant, settings, "initial_action")
+
+
+def _at_rest(plant: PlantDefinition, settings: Any, field: str) -> Any:
+    """On another grade change, a_{-1} set to the default change's start inputs becomes the
+    start grade's: the MVs at rest where the episode starts (docs/method.md §3.6)."""
+    grades, change = plant.grades, plant.transition
+    if grades is None or change is None or change == grades.default:
+        return settings
+    if tuple(getattr(settings, field)) != tuple(grades.inputs[grades.default.start]):
+        return settings  # a value set on purpose stays
+    return dataclasses.replace(settings, **{field: tuple(grades.inputs[change.start])})
 
 
 def build_policy(plant: PlantDefinition, strategy: str, models: ModelChoice, settings: Any) -> Any:

@@ -140,3 +140,17 @@ def test_bad_grade_input_is_one_line_and_stores_nothing(store, cli, args, phrase
     assert phrase in result.output and len(result.output.strip().splitlines()) == 1
     assert "Traceback" not in result.output
     assert _files(store) == before
+
+
+def test_the_controllers_start_from_the_start_grades_inputs(tmp_path) -> None:
+    from hoflon_cli.jobs.control import control_settings
+
+    changed = PAPER.for_transition("D-B")
+    inputs = PAPER_GRADES.inputs["D"]
+    assert control_settings(changed, "hoflon").initial_action == inputs
+    assert control_settings(changed, "oracle").initial_plan == inputs
+    assert control_settings(PAPER, "hoflon").initial_action == PAPER_GRADES.inputs["A"]
+    chosen = tmp_path / "chosen.toml"
+    chosen.write_text("[control]\ninitial_action = [0.1, 0.2, 0.3, 0.4]\n")
+    kept = control_settings(changed, "hoflon", config_path=chosen).initial_action
+    assert kept == (0.1, 0.2, 0.3, 0.4)  # a value set on purpose stays
