@@ -127,3 +127,14 @@ def test_a_single_grade_change_dataset_is_labelled():
     assert changed.metadata["plant"]["setpoint"] == [0.0, 0.0, 0.0]
     with pytest.raises(PlantError, match="no grades"):
         generate_mixed("poly", (), 2)
+
+
+def test_same_seed_same_mixed_dataset_bytes_whatever_the_workers(mixed, tmp_path):
+    listed = PAPER_GRADES.parse_list("A-D,C-F,B-G,G-B,E-C")
+    alone = generate_mixed(PAPER, listed, 3, seed=11, n_held_out=2, n_steps=STEPS, jobs=1)
+    paths = [tmp_path / "jobs2.parquet", tmp_path / "jobs1.parquet"]
+    for generated, path in zip((mixed, alone), paths, strict=True):
+        write_dataset(generated.frame, generated.metadata, path)
+    assert paths[0].read_bytes() == paths[1].read_bytes()
+    other = generate_mixed(PAPER, listed, 3, seed=12, n_held_out=2, n_steps=STEPS)
+    assert not other.frame[SIGNALS].equals(mixed.frame[SIGNALS])  # the seed does matter
