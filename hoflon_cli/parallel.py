@@ -8,11 +8,12 @@ results. ``run_chunks`` yields results in task order, calling ``progress`` as th
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator, Sequence
+from contextlib import contextmanager
 from typing import Any
 
 from hoflon_cli.errors import ConfigError, HoflonError
 
-__all__ = ["BACKENDS", "check_backend", "run_chunks"]
+__all__ = ["BACKENDS", "check_backend", "dask_scheduler", "run_chunks"]
 
 BACKENDS = ("local", "dask")
 
@@ -66,33 +67,52 @@ def run_chunks(
     yield from parallel(delayed(func)(*task) for task in tasks)
 
 
-def _run_dask(
-    func: Callable[..., Any], tasks: Sequence[tuple[Any, ...]], jobs: int, scheduler: str | None
-) -> Iterator[Any]:
+def _distributed() -> Any:
     try:
-        from dask.distributed import Client, LocalCluster
+        import dask.distributed as distributed
     except ImportError:
         raise HoflonError(
             "--backend dask needs the distributed extra: pip install 'hoflon[distributed]'"
         ) from None
-    cluster = None
+    return distributed
+
+
+@contextmanager
+def dask_scheduler(jobs: int, scheduler: str | None = None) -> Iterator[str]:
+    """The address of a Dask scheduler for the duration of the ``with`` block.
+
+    Args:
+        jobs: Worker processes of the local cluster started when ``scheduler`` is None.
+        scheduler: Address of a running scheduler (``tcp://host:8786``), yielded as it is.
+
+    Raises:
+        HoflonError: dask's distributed extra is not installed.
+    """
+    distributed = _distributed()
+    if scheduler is not None:
+        yield scheduler
+        return
+    cluster = distributed.LocalCluster(
+        n_workers=jobs, threads_per_worker=1, processes=True, dashboard_address=None
+    )
     try:
-        if scheduler is None:
-            cluster = LocalCluster(
-                n_workers=jobs, threads_per_worker=1, processes=True, dashboard_address=None
-            )
-            client = Client(cluster)
-        else:
-            client = Client(scheduler, timeout="10s")
-    except OSError as err:
-        if cluster is not None:
-            cluster.close()
-        raise HoflonError(f"cannot reach the Dask scheduler {scheduler}: {err}") from None
-    try:
-        futures = [client.submit(func, *task, pure=False) for task in tasks]
-        for future in futures:
-            yield future.result()
+        yield cluster.scheduler_address
     finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+        cluster.close()
+
+
+def _run_dask(
+    func: Callable[..., Any], tasks: Sequence[tuple[Any, ...]], jobs: int, scheduler: str | None
+) -> Iterator[Any]:
+    distributed = _distributed()
+    with dask_scheduler(jobs, scheduler) as address:
+        try:
+            client = distributed.Client(address, timeout="10s")
+        except OSError as err:
+            raise HoflonError(f"cannot reach the Dask scheduler {address}: {err}") from None
+        try:
+            futures = [client.submit(func, *task, pure=False) for task in tasks]
+            for future in futures:
+                yield future.result()
+        finally:
+            client.close()
