@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
 import typer
+from rich.markup import escape
 
 from hoflon_cli.cli import options
 from hoflon_cli.cli.common import console, emit, err_console, open_store, progress, resolve_plant
@@ -85,22 +88,41 @@ def tune(
     write_config: Path = WRITE,
     tag: str = options.TAG,
 ) -> None:
-    """Search w_Q, w_AE, w_dU and the solver budget on validation episodes (Optuna TPE).
+    """Search the \\[control] settings a space names on validation episodes (Optuna TPE).
 
+    The shipped spaces search w_AE, w_dU and the solver budget; w_Q stays fixed as the scale.
     Example: hoflon tune --plant poly --trials 40 --jobs 2 --write-config tuned.toml
     """
     from hoflon_cli.jobs.tune import tune as run
 
     definition = resolve_plant(ctx, plant)
-    result = run(
-        open_store(ctx), definition, trials=trials, space=space, artifact=artifact,
-        critic=critic, aae=aae,
-        episodes=episodes, seed=seed, jobs=jobs, backend=backend, scheduler=scheduler,
-        batch_size=batch_size, startup_trials=startup_trials, config_path=config,
-        profile=profile, steps=steps, resume=resume, write_config=write_config, tag=tag,
-        progress=progress,
-    )  # fmt: skip
+    with _interruption():
+        result = run(
+            open_store(ctx), definition, trials=trials, space=space, artifact=artifact,
+            critic=critic, aae=aae, episodes=episodes, seed=seed, jobs=jobs, backend=backend,
+            scheduler=scheduler, batch_size=batch_size, startup_trials=startup_trials,
+            config_path=config, profile=profile, steps=steps, resume=resume,
+            write_config=write_config, tag=tag, progress=progress,
+        )  # fmt: skip
     emit(ctx, _data(result), lambda: _render(result))
+
+
+@contextmanager
+def _interruption() -> Iterator[None]:
+    """Ctrl-C: one line saying what was kept (and how to go on), exit 130."""
+    from hoflon_cli.jobs.tune import TuneInterrupted
+
+    try:
+        yield
+    except TuneInterrupted as err:  # the finished batches are stored
+        message = str(err).removeprefix("interrupted: ")
+        err_console.print(f"[bold red]interrupted:[/] {escape(message)}", soft_wrap=True)
+        raise typer.Exit(err.exit_code) from None
+    except KeyboardInterrupt:
+        err_console.print(
+            "[bold red]interrupted[/] before a batch of trials finished: nothing stored"
+        )
+        raise typer.Exit(130) from None
 
 
 def _data(result: Any) -> dict[str, Any]:

@@ -9,7 +9,8 @@ trial's settings laid on the base settings (the plant's ``[control]``, ``--profi
 that choose weights; evaluation streams are never drawn) and scores the mean cumulative reward
 over them (median, lowest and spread are recorded). Every trial meets the same validation
 episodes, so trials differ by their settings only. A trial with an episode that did not finish
-cleanly is ``failed``: the sampler learns nothing from it and it is never chosen.
+cleanly, or that raises, is ``failed``: the sampler learns nothing from it and it is never
+chosen.
 
 Batches and determinism. Trials are asked in batches of ``batch_size`` (fixed, independent of
 ``jobs``). For batch b a fresh in-memory study is built from the finished trials of batches
@@ -31,29 +32,38 @@ Resuming. ``resume=REF`` continues the study of a tuning artifact with more tria
 a new artifact holding all of them (the old one is its parent). The space, the base settings,
 the models, the episodes, the seed and the batch size are the stored ones. Because a batch
 depends only on earlier batches, resuming gives the trials that running them all at once
-gives, trial for trial and byte for byte (``trials.parquet``), also when the earlier run
-stopped inside a batch: that batch is asked again from the same state, and its stored trials
-must come out as stored (otherwise — another Optuna version, say — the resume is refused).
-Not guaranteed: the same study across Optuna versions, or across library versions that change
-an episode's numbers (numba, XGBoost, torch).
+gives, trial for trial and byte for byte (``trials.parquet``). A stored study ends inside a
+batch when its trial count is not a multiple of the batch size (3 trials in batches of 2):
+that batch is asked again from the same state, and its stored trials must come out as stored
+(otherwise — another Optuna version, say — the resume is refused). Not guaranteed: the same
+study across Optuna versions, or across library versions that change an episode's numbers
+(numba, XGBoost, torch).
+
+Failures and interruption. A trial that raises (or whose values make no valid config) is a
+failed trial with a one-line reason in the ``error`` column (:mod:`hoflon_cli.jobs.tune_study`);
+the search goes on. On ``KeyboardInterrupt`` the trials of the batches that finished are
+committed as a complete tuning artifact (``"interrupted": true`` in its summary; the trials of
+the batch that was running are dropped) and :class:`TuneInterrupted` says how to resume it;
+before any batch finished nothing is stored and the interrupt goes on up. The commit is the
+store's staged one: an interrupt during it leaves nothing half-written. With every trial
+failed, ``write_config`` is not written and the call raises after storing the study (so it can
+be resumed).
 
 The artifact (kind ``tuning``, no wall times: same seed, same bytes): ``trials.parquet``,
 ``episodes.parquet`` (each trial's reward in each episode), ``space.toml``, ``config.toml``
-(the best trial's complete ``[control]`` table, for ``hoflon control --config``), ``summary.json``.
+(the best trial's ``[control]`` table, every setting with a value, for
+``hoflon control --config``), ``summary.json``.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import warnings
-from collections.abc import Iterator
-from contextlib import contextmanager
+import shlex
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from hoflon_cli.errors import HoflonError
 from hoflon_cli.jobs.models import ModelChoice, load_critic_and_aae, resolve_models
@@ -63,14 +73,26 @@ from hoflon_cli.jobs.tune_space import (
     apply_settings,
     check_config_path,
     control_toml,
+    file_settings,
     load_space,
     write_config_file,
+)
+from hoflon_cli.jobs.tune_study import (
+    ask_batch,
+    best_row,
+    build_settings,
+    failed_outcome,
+    plain,
+    replay_study,
+    run_trial,
+    trial_row,
 )
 from hoflon_cli.plants.definition import PlantDefinition
 from hoflon_cli.store import Artifact, ArtifactStore
 
 __all__ = [
     "TuneResult",
+    "TuneInterrupted",
     "replay_study",
     "tune",
     "DEFAULT_BATCH_SIZE",
@@ -83,131 +105,7 @@ DEFAULT_EPISODES = 4
 DEFAULT_BATCH_SIZE = 4
 """Trials asked together (constant liar) and evaluated in parallel; independent of ``jobs``."""
 DEFAULT_STARTUP_TRIALS = 10
-"""Trials drawn at random (seeded) before TPE models the results."""
-TUNE_SPAWN_KEY = 0x74756E65
-"""First entry of the sampler seeds' spawn key ("tune"): disjoint from the episode streams."""
-
-
-# ------------------------------------------------------------------------------------ the study
-
-
-def _sampler_seed(seed: int, batch: int) -> int:
-    state = np.random.SeedSequence(int(seed), spawn_key=(TUNE_SPAWN_KEY, int(batch)))
-    return int(state.generate_state(1)[0])
-
-
-@contextmanager
-def _quiet_optuna() -> Iterator[Any]:
-    import optuna
-
-    level = optuna.logging.get_verbosity()
-    optuna.logging.set_verbosity(optuna.logging.WARNING)
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-            yield optuna
-    finally:
-        optuna.logging.set_verbosity(level)
-
-
-def replay_study(
-    space: SearchSpace, trials: Any, *, seed: int = 0, batch: int = 0, startup: int = 10
-) -> Any:
-    """An in-memory Optuna study holding the finished trials of a trials table.
-
-    Its sampler is the TPE sampler of batch ``batch`` (seeded from ``(seed, batch)``, the
-    constant liar on), so ``study.ask`` gives what the next batch of the search would.
-    """
-    import optuna
-
-    sampler = optuna.samplers.TPESampler(
-        seed=_sampler_seed(seed, batch), n_startup_trials=startup, multivariate=True,
-        constant_liar=True,
-    )  # fmt: skip
-    study = optuna.create_study(direction="maximize", sampler=sampler)
-    distributions = space.distributions()
-    for row in trials.to_dict("records"):
-        params = {name: _plain(row[name]) for name in distributions}
-        complete = row["state"] == "complete"
-        study.add_trial(
-            optuna.trial.create_trial(
-                state=optuna.trial.TrialState.COMPLETE
-                if complete
-                else optuna.trial.TrialState.FAIL,
-                value=float(row["reward_mean"]) if complete else None,
-                params=params,
-                distributions=distributions,
-            )
-        )
-    return study
-
-
-def _plain(value: Any) -> Any:
-    return value.item() if isinstance(value, np.generic) else value
-
-
-def _ask_batch(
-    space: SearchSpace, finished: Any, batch: int, size: int, seed: int, startup: int
-) -> list[dict[str, Any]]:
-    """The ``size`` trials of batch ``batch``, asked after the trials ``finished`` (earlier batches)."""
-    with _quiet_optuna():
-        study = replay_study(space, finished, seed=seed, batch=batch, startup=startup)
-        distributions = space.distributions()
-        return [
-            {k: _plain(v) for k, v in study.ask(distributions).params.items()} for _ in range(size)
-        ]
-
-
-# ------------------------------------------------------------------------------------ one trial
-
-
-def _run_trial(
-    plant: PlantDefinition,
-    critic: Any,
-    aae: Any,
-    settings: Any,
-    episodes: int,
-    seed: int,
-    steps: int | None,
-) -> dict[str, Any]:
-    """One trial: ``episodes`` validation episodes of HOFLON with ``settings`` (a worker task)."""
-    from hoflon_cli.control.controller import HoflonController
-    from hoflon_cli.evaluate.closed_loop import evaluate
-
-    controller = HoflonController(plant, critic, aae, settings)
-    rollout = evaluate(plant, controller, episodes, seed, n_steps=steps, purpose="validation")
-    table = rollout.episodes
-    if "cumulative_reward" in table.columns:  # absent only when every episode failed
-        rewards = table["cumulative_reward"].astype(float).tolist()
-    else:
-        rewards = [float("nan")] * len(table)
-    return {
-        "run_id": table["run_id"].astype(int).tolist(),
-        "status": table["status"].tolist(),
-        "cumulative_reward": rewards,
-    }
-
-
-def _trial_row(
-    number: int, batch: int, params: dict[str, Any], outcome: dict[str, Any]
-) -> dict[str, Any]:
-    ok = [r for r, s in zip(outcome["cumulative_reward"], outcome["status"], strict=True)
-          if s == "ok"]  # fmt: skip
-    rewards = np.array(ok if ok else [np.nan])  # nan figures when every episode failed
-    n_not_ok = len(outcome["status"]) - len(ok)
-    row: dict[str, Any] = {
-        "trial": number,
-        "batch": batch,
-        "state": "complete" if ok and not n_not_ok else "failed",
-        "reward_mean": float(np.mean(rewards)),
-        "reward_median": float(np.median(rewards)),
-        "reward_min": float(np.min(rewards)),
-        "reward_std": float(np.std(rewards)),
-        "n_ok": len(ok),
-        "n_not_ok": n_not_ok,
-    }
-    row.update(params)
-    return row
+"""Complete trials TPE waits for before it models the results (its draws until then are random)."""
 
 
 # ------------------------------------------------------------------------------------ the job
@@ -254,6 +152,7 @@ def _new_study(store: ArtifactStore, plant: PlantDefinition, options: dict[str, 
     base = control_settings(
         plant, "hoflon", config_path=options["config_path"], profile=options["profile"]
     )
+    config_path = options["config_path"]
     space = load_space(options["space"], plant, base)
     models = resolve_models(store, plant.spec, "hoflon", artifact=options["artifact"] or "latest",
                             critic=options["critic"], aae=options["aae"])  # fmt: skip
@@ -271,7 +170,10 @@ def _new_study(store: ArtifactStore, plant: PlantDefinition, options: dict[str, 
         trials=pd.DataFrame(),
         episode_rows=pd.DataFrame(),
         parent=None,
-        base_options={k: options[k] for k in ("config_path", "profile")},
+        base_options={  # a path as the redo command needs it from any folder
+            "config_path": str(Path(config_path).resolve()) if config_path else None,
+            "profile": options["profile"],
+        },
     )
 
 
@@ -324,25 +226,27 @@ def _resumed_study(
     )
 
 
-@contextmanager
-def _cluster(backend: str, scheduler: str | None, jobs: int) -> Iterator[str | None]:
+def _cluster(backend: str, scheduler: str | None, jobs: int) -> AbstractContextManager[Any]:
     """One local Dask cluster for the whole search (not one per batch)."""
-    if backend != "dask" or scheduler is not None:
-        yield scheduler
-        return
-    try:
-        from dask.distributed import LocalCluster
-    except ImportError:
-        raise HoflonError(
-            "--backend dask needs the distributed extra: pip install 'hoflon[distributed]'"
-        ) from None
-    cluster = LocalCluster(
-        n_workers=jobs, threads_per_worker=1, processes=True, dashboard_address=None
-    )
-    try:
-        yield cluster.scheduler_address
-    finally:
-        cluster.close()
+    from hoflon_cli.parallel import dask_scheduler
+
+    return dask_scheduler(jobs, scheduler) if backend == "dask" else nullcontext(scheduler)
+
+
+class TuneInterrupted(HoflonError):
+    """The search was interrupted after a batch finished: the finished batches are stored.
+
+    Attributes:
+        artifact: The tuning artifact holding the finished batches (``"interrupted": true``).
+        resume_command: The ``hoflon tune --resume`` command that runs the trials left.
+    """
+
+    exit_code = 130
+
+    def __init__(self, message: str, artifact: Artifact, resume_command: str) -> None:
+        super().__init__(message)
+        self.artifact = artifact
+        self.resume_command = resume_command
 
 
 def tune(
@@ -376,7 +280,10 @@ def tune(
 
     Raises:
         HoflonError: A bad space or option, missing models, a store that cannot take the
-            artifact, an unwritable ``write_config`` folder (all before the first trial).
+            artifact, an unwritable ``write_config`` folder (all before the first trial); or,
+            after the study is stored, ``write_config`` given and no trial finished.
+        TuneInterrupted: ``KeyboardInterrupt`` after a batch finished (the finished batches
+            are stored). A ``KeyboardInterrupt`` before that stores nothing and is re-raised.
     """
     import pandas as pd
 
@@ -409,82 +316,117 @@ def tune(
     episode_rows = study.episode_rows.to_dict("records")
     total = len(rows) + trials
     size = study.batch_size
-    with (
-        progress(f"{spec.short}: tune trials", trials) as advance,
-        _cluster(backend, scheduler, jobs) as address,
-    ):
-        while len(rows) < total:
-            batch, done = divmod(len(rows), size)
-            finished = pd.DataFrame(rows[: batch * size])
-            asked = _ask_batch(study.space, finished, batch, size, study.seed, study.startup)
-            for k, params in enumerate(asked[:done]):  # a batch the earlier run stopped inside
-                stored = {n: _plain(rows[batch * size + k][n]) for n in params}
-                if stored != params:
-                    raise HoflonError(
-                        f"cannot resume {study.parent.id if study.parent else 'the study'}: "
-                        f"trial {batch * size + k} replays as {params}, stored {stored} "
-                        "(another Optuna version?)"
-                    )
-            todo = asked[done : done + total - len(rows)]
-            settings = [apply_settings(study.base, params) for params in todo]
-            tasks = []
-            for s in settings:
-                if s.manifold_pass not in loaded:
-                    loaded[s.manifold_pass] = load_critic_and_aae(
-                        plant, study.models, manifold_pass=s.manifold_pass
-                    )
-                critic, aae = loaded[s.manifold_pass]
-                tasks.append((plant, critic, aae, s, study.episodes, study.seed, study.steps))
-            outcomes = run_chunks(_run_trial, tasks, jobs=jobs, backend=backend, scheduler=address)
-            for params, outcome in zip(todo, outcomes, strict=True):
-                number = len(rows)
-                rows.append(_trial_row(number, batch, params, outcome))
-                episode_rows += [
-                    {"trial": number, "run_id": r, "status": s, "cumulative_reward": v}
-                    for r, s, v in zip(
-                        outcome["run_id"],
-                        outcome["status"],
-                        outcome["cumulative_reward"],
-                        strict=True,
+    kept = (len(rows), len(episode_rows))  # what the finished batches hold
+    try:
+        with (
+            progress(f"{spec.short}: tune trials", trials) as advance,
+            _cluster(backend, scheduler, jobs) as address,
+        ):
+            while len(rows) < total:
+                batch, done = divmod(len(rows), size)
+                finished = pd.DataFrame(rows[: batch * size])
+                asked = ask_batch(study.space, finished, batch, size, study.seed, study.startup)
+                _check_replay(study, rows, asked[:done], batch * size)
+                todo = asked[done : done + total - len(rows)]
+                built = [build_settings(study.base, params) for params in todo]
+                tasks = []
+                for s, _ in built:
+                    if s is None:
+                        continue
+                    if s.manifold_pass not in loaded:
+                        loaded[s.manifold_pass] = load_critic_and_aae(
+                            plant, study.models, manifold_pass=s.manifold_pass
+                        )
+                    critic, aae = loaded[s.manifold_pass]
+                    tasks.append((plant, critic, aae, s, study.episodes, study.seed, study.steps))
+                results = iter(
+                    run_chunks(run_trial, tasks, jobs=jobs, backend=backend, scheduler=address)
+                )
+                for params, (s, reason) in zip(todo, built, strict=True):
+                    outcome = next(results) if s is not None else failed_outcome(
+                        study.episodes, reason or "invalid settings"
                     )  # fmt: skip
-                ]
-                best = _best(rows)
-                advance(
-                    1, trial=number, reward=rows[-1]["reward_mean"],
-                    best=best["reward_mean"] if best else float("nan"),
-                )  # fmt: skip
-    table = pd.DataFrame(rows)
-    episodes_table = pd.DataFrame(episode_rows)
-    best = _best(rows)
-    return _commit(
-        commit, plant, study, table, episodes_table, best, trials, write_config,
-        jobs=jobs, backend=backend,
+                    number = len(rows)
+                    rows.append(trial_row(number, batch, params, outcome))
+                    episode_rows += _episode_rows(number, outcome)
+                    best = best_row(rows)
+                    advance(
+                        1, trial=number, reward=rows[-1]["reward_mean"],
+                        best=best["reward_mean"] if best else float("nan"),
+                    )  # fmt: skip
+                kept = (len(rows), len(episode_rows))
+    except KeyboardInterrupt:
+        if kept[0] == len(study.trials):  # no batch finished: nothing to store
+            raise
+        del rows[kept[0] :], episode_rows[kept[1] :]
+        art = _commit(
+            commit, plant, study, pd.DataFrame(rows), pd.DataFrame(episode_rows), best_row(rows),
+            len(rows) - len(study.trials), None, jobs=jobs, backend=backend, interrupted=True,
+        ).artifact  # fmt: skip
+        command = shlex.join(
+            ["hoflon", "--store", str(Path(store.root).resolve()), "tune", "--plant",
+             plant.short, "--resume", art.id,
+             "--trials", str(total - len(rows))]
+        )  # fmt: skip
+        unwritten = f"; {write_config} not written" if write_config is not None else ""
+        raise TuneInterrupted(
+            f"interrupted: kept the {len(rows)} trials of the finished batches as {art.id}"
+            f"{unwritten}; to run the {total - len(rows)} left: {command}",
+            art,
+            command,
+        ) from None
+    result = _commit(
+        commit, plant, study, pd.DataFrame(rows), pd.DataFrame(episode_rows), best_row(rows),
+        trials, write_config, jobs=jobs, backend=backend,
     )  # fmt: skip
+    if write_config is not None and result.best is None:
+        raise HoflonError(
+            f"no trial finished: {write_config} was not written (the study is stored as "
+            f"{result.artifact.id}; --resume it to run more trials)"
+        )
+    return result
 
 
-def _best(rows: list[dict[str, Any]]) -> dict[str, Any] | None:
-    complete = [r for r in rows if r["state"] == "complete"]
-    if not complete:
-        return None
-    return max(complete, key=lambda r: (r["reward_mean"], -r["trial"]))
+def _check_replay(
+    study: _Study, rows: list[dict[str, Any]], asked: list[dict[str, Any]], first: int
+) -> None:
+    """Refuse a resume whose stored trials of a batch it stopped inside do not replay."""
+    for k, params in enumerate(asked):
+        stored = {n: plain(rows[first + k][n]) for n in params}
+        if stored != params:
+            raise HoflonError(
+                f"cannot resume {study.parent.id if study.parent else 'the study'}: "
+                f"trial {first + k} replays as {params}, stored {stored} "
+                "(another Optuna version?)"
+            )
+
+
+def _episode_rows(number: int, outcome: dict[str, Any]) -> list[dict[str, Any]]:
+    return [
+        {"trial": number, "run_id": r, "status": s, "cumulative_reward": v}
+        for r, s, v in zip(
+            outcome["run_id"], outcome["status"], outcome["cumulative_reward"], strict=True
+        )
+    ]
 
 
 def _command(plant: PlantDefinition, study: _Study, n_trials: int) -> str:
-    """The ``hoflon tune`` command that runs this study from scratch."""
+    """The ``hoflon tune`` command that runs this study from scratch (shell-quoted)."""
     parts = [
-        "hoflon tune", f"--plant {plant.short}", f"--critic {study.models.critic.id}",  # type: ignore[union-attr]
-        f"--aae {study.models.aae.id}",  # type: ignore[union-attr]
-        f"--space {study.space.source}", f"--trials {n_trials}", f"--episodes {study.episodes}",
-        f"--seed {study.seed}", f"--batch-size {study.batch_size}",
-        f"--startup-trials {study.startup}",
+        "hoflon", "tune", "--plant", plant.short,
+        "--critic", study.models.critic.id,  # type: ignore[union-attr]
+        "--aae", study.models.aae.id,  # type: ignore[union-attr]
+        "--space", study.space.source, "--trials", str(n_trials),
+        "--episodes", str(study.episodes), "--seed", str(study.seed),
+        "--batch-size", str(study.batch_size), "--startup-trials", str(study.startup),
     ]  # fmt: skip
     if study.steps is not None:
-        parts.append(f"--steps {study.steps}")
+        parts += ["--steps", str(study.steps)]
     if study.base_options.get("profile"):
-        parts.append(f"--profile {study.base_options['profile']}")
+        parts += ["--profile", str(study.base_options["profile"])]
     if study.base_options.get("config_path"):
-        parts.append(f"--config {study.base_options['config_path']}")
-    return " ".join(parts)
+        parts += ["--config", str(study.base_options["config_path"])]
+    return shlex.join(parts)
 
 
 def _commit(
@@ -499,6 +441,7 @@ def _commit(
     *,
     jobs: int,
     backend: str,
+    interrupted: bool = False,
 ) -> TuneResult:
     import optuna
 
@@ -509,14 +452,14 @@ def _commit(
     best_entry = None
     config_text = None
     if best is not None:
-        chosen = {n: _plain(best[n]) for n in names}
+        chosen = {n: plain(best[n]) for n in names}
         settings = apply_settings(study.base, chosen)
         best_entry = {
             "trial": int(best["trial"]),
             **{k: float(best[k]) for k in ("reward_mean", "reward_median", "reward_min")},
             "settings": chosen,
         }
-        config_text = control_toml(config_to_dict(settings), _header(
+        config_text = control_toml(config_to_dict(file_settings(settings)), _header(
             plant, best_entry, study, len(table), command, names
         ))  # fmt: skip
     summary = {
@@ -526,6 +469,7 @@ def _commit(
         "best": best_entry,
         "command": command,
         "purpose": "validation",
+        "interrupted": interrupted,
     }
     run_config = {
         "plant": plant.spec.id,

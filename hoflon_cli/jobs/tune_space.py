@@ -35,6 +35,7 @@ __all__ = [
     "load_space",
     "apply_settings",
     "control_toml",
+    "file_settings",
     "check_config_path",
     "write_config_file",
 ]
@@ -168,7 +169,12 @@ def load_space(space: str | Path | None, plant: PlantDefinition, base: Any) -> S
                 raise ConfigError(
                     f"'{parameter.name}' = {value!r} in {where} is not a valid setting: {err}"
                 ) from None
-    source = plant.short if space is None else str(space)
+    if space is None:
+        source = plant.short
+    elif path.parent == _SPACE_DIR and path.suffix != Path(str(space)).suffix:
+        source = str(space)  # a shipped space by its name
+    else:
+        source = str(path.resolve())  # so the redo command works from any folder
     return SearchSpace(parameters, path.read_text(encoding="utf-8"), source)
 
 
@@ -267,6 +273,12 @@ def _categorical(table: dict[str, Any], path: tuple[str, ...], field: str, where
     choices = table.get("choices")
     if not isinstance(choices, list) or len(choices) < 2:
         raise ConfigError(f"'{name}' in {where} needs at least two 'choices', got {choices!r}")
+    for choice in choices:
+        if not isinstance(choice, bool | int | float | str):
+            raise ConfigError(
+                f"the choices of '{name}' in {where} must be numbers, switches or names, "
+                f"got {type(choice).__name__} {choice!r}"
+            )
     if len({type(c) for c in choices}) != 1 or len(set(choices)) != len(choices):
         raise ConfigError(f"the choices of '{name}' in {where} must be distinct and of one type")
     return SearchParameter(path, "categorical", choices=tuple(choices))
@@ -298,6 +310,22 @@ def apply_settings(base: Any, values: dict[str, Any]) -> Any:
 
 
 # ------------------------------------------------------------------------------------ TOML out
+
+
+def file_settings(settings: Any) -> Any:
+    """``settings`` as ``config.toml`` writes them, every setting with a value.
+
+    A settled weight left unset (None: "the transient weight") becomes the value it stands for,
+    since TOML cannot say None and a left-out key would let a ``--profile`` or ``--config`` that
+    sets it win. The controller behaves the same with either form.
+    """
+    settled = settings.settled
+    return dataclasses.replace(
+        settings,
+        settled_w_q=settled.w_q,
+        settled_w_ae=settled.w_ae,
+        settled_w_du=settled.w_du,
+    )
 
 
 def _toml_value(value: Any) -> str:

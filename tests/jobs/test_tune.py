@@ -149,7 +149,7 @@ def test_the_chosen_settings_round_trip_through_control(
     from hoflon_cli.control.config import ControlConfig
     from hoflon_cli.jobs.control import control_settings
     from hoflon_cli.jobs.tune import replay_study
-    from hoflon_cli.jobs.tune_space import apply_settings, load_space
+    from hoflon_cli.jobs.tune_space import apply_settings, file_settings, load_space
 
     written = tmp_path / "tuned.toml"
     data = cli.json_out(cli(store, "tune", *ARGS, "--space", str(space), "--trials", "3",
@@ -157,7 +157,7 @@ def test_the_chosen_settings_round_trip_through_control(
     art = ArtifactStore(store).resolve(data["artifact"])
     assert written.read_bytes() == (art.path / "config.toml").read_bytes()
     base = control_settings(PAPER, "hoflon", profile="small")
-    best = apply_settings(base, data["best"]["settings"])
+    best = file_settings(apply_settings(base, data["best"]["settings"]))
     # no --profile here: the file holds the whole [control] table the best trial ran with
     assert load_config(ControlConfig, PAPER, "control", path=written) == best
     rollout = cli.json_out(cli(store, "control", "--plant", "paper", "--config", str(written),
@@ -267,7 +267,8 @@ def test_the_shipped_spaces_fit_the_shipped_settings(plant) -> None:
 
 
 def test_failed_trials_are_never_chosen() -> None:
-    from hoflon_cli.jobs.tune import _best, _trial_row
+    from hoflon_cli.jobs.tune_study import best_row as _best
+    from hoflon_cli.jobs.tune_study import trial_row as _trial_row
 
     ok = {"run_id": [0, 1], "status": ["ok", "ok"], "cumulative_reward": [10.0, 14.0]}
     one_failed = {
