@@ -83,19 +83,27 @@ def steady_state_inputs(
         low: (n_in,) lower input bounds; high: upper bounds.
 
     Raises:
-        PlantError: More than one spare input, or no input inside the box holds the outputs.
+        PlantError: A gain of rank below ``n_out`` (some outputs cannot be held), more than
+            one spare input, or no input inside the box holds the outputs.
     """
     gain = np.asarray(gain, dtype=float)
+    change = np.asarray(change, dtype=float)
     n_out, n_in = gain.shape
-    spare = n_in - np.linalg.matrix_rank(gain)
-    if spare > 1 or n_out > n_in:
+    rank = int(np.linalg.matrix_rank(gain))
+    spare = n_in - rank
+    if rank < n_out:  # some output combination no input moves: not every grade can be held
         raise PlantError(
-            f"grade inputs need a steady-state gain of full row rank with at most one spare "
-            f"input (got {n_out} outputs, {n_in} inputs, {spare} spare)"
+            f"grade inputs need a steady-state gain of full row rank: rank {rank} for "
+            f"{n_out} outputs, so the outputs cannot be held independently"
         )
-    closest = nominal + np.linalg.pinv(gain) @ np.asarray(change, dtype=float)
+    if spare > 1:
+        raise PlantError(
+            f"grade inputs need a steady-state gain with at most one spare input (got "
+            f"{n_out} outputs, {n_in} inputs, {spare} spare)"
+        )
+    closest = nominal + np.linalg.pinv(gain) @ change
     if np.all((closest >= low) & (closest <= high)):
-        return closest
+        return _held(gain, change, nominal, closest)
     if spare == 0:
         raise PlantError("the grade's outputs need inputs outside their bounds")
     direction = np.linalg.svd(gain)[2][-1]
@@ -108,7 +116,18 @@ def steady_state_inputs(
     if stuck_outside.any() or t_lo > t_hi:
         raise PlantError("the grade's outputs need inputs outside their bounds")
     # the clipped point sits on a bound up to rounding: land it there exactly
-    return np.clip(closest + float(np.clip(0.0, t_lo, t_hi)) * direction, low, high)
+    chosen = np.clip(closest + float(np.clip(0.0, t_lo, t_hi)) * direction, low, high)
+    return _held(gain, change, nominal, chosen)
+
+
+def _held(gain: np.ndarray, change: np.ndarray, nominal: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """``u`` if it moves the outputs by ``change`` at rest (to rounding); else PlantError."""
+    reached = gain @ (u - nominal)
+    tolerance = 1e-9 * max(1.0, float(np.max(np.abs(change), initial=0.0)))
+    if not np.allclose(reached, change, rtol=0.0, atol=tolerance):
+        miss = float(np.max(np.abs(reached - change)))
+        raise PlantError(f"the grade's outputs cannot be held at rest (missed by {miss:.3g})")
+    return u
 
 
 @dataclass(frozen=True, eq=False)

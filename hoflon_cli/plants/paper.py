@@ -309,10 +309,12 @@ def transition_spec(transition: Transition) -> PlantSpec:
     if transition == _DEFAULT_TRANSITION:
         return PAPER_SPEC
     return replace(
-        PAPER_SPEC,
-        title=f"Paper-machine grade change {transition.start} -> {transition.target}",
-        setpoint=_scaled_outputs(transition.target),
+        PAPER_SPEC, title=_change_title(transition), setpoint=_scaled_outputs(transition.target)
     )
+
+
+def _change_title(transition: Transition) -> str:
+    return f"Paper-machine grade change {transition.start} -> {transition.target}"
 
 
 class PaperMachine(Plant):
@@ -443,17 +445,24 @@ class _GradeChangeSimulator:
 
 
 def _grade_change(definition: PlantDefinition, transition: Transition) -> PlantDefinition:
-    """The paper machine on ``transition``: set-point, start state and the PI's inputs.
+    """``definition`` on ``transition``: its spec with the target's set-point, its behaviour PI
+    around the start grade's inputs, the simulator starting near the start grade.
 
     The paper's reported numbers are of A -> D only: another change has none.
     """
-    bias = PAPER_GRADES.inputs[transition.start]
+    grades = definition.grades
+    assert grades is not None and definition.spec is not None and definition.behaviour is not None
+    spec = replace(
+        definition.spec,
+        title=_change_title(transition),
+        setpoint=tuple(grades.setpoints[transition.target]),
+    )
     return replace(
         definition,
-        spec=transition_spec(transition),
-        behaviour=replace(PAPER_PI, bias=bias),
+        spec=spec,
+        behaviour=replace(definition.behaviour, bias=tuple(grades.inputs[transition.start])),
         simulator=_GradeChangeSimulator(transition),
-        reference=PAPER.reference if transition == _DEFAULT_TRANSITION else None,
+        reference=_PAPER_REFERENCE if transition == grades.default else None,
         transition=transition,
     )
 
@@ -479,6 +488,20 @@ PAPER_REWARD_NOTE = (
 """Why the paper-machine reward column of the paper's Table 10 is not quoted."""
 
 
+_PAPER_REFERENCE = ReferenceTable(
+    rows={
+        "historical": {"rmse_e1": (0.119, 0.011), "rmse_e2": (0.378, 0.034),
+                       "rmse_e3": (0.253, 0.024), "cumulative_reward": None},
+        "iql": {"rmse_e1": (0.121, 0.002), "rmse_e2": (0.380, 0.007),
+                "rmse_e3": (0.300, 0.005), "cumulative_reward": None},
+        "hoflon": {"rmse_e1": (0.165, 0.026), "rmse_e2": (0.338, 0.029),
+                   "rmse_e3": (0.194, 0.039), "cumulative_reward": None},
+    },
+    note=PAPER_REWARD_NOTE,
+)  # fmt: skip
+"""The paper's Table 10 for the paper machine: figures of the change A -> D only."""
+
+
 def _config_tables() -> dict[str, Any]:
     from hoflon_cli.config import package_defaults
 
@@ -500,17 +523,7 @@ PAPER = PlantDefinition(
     behaviour=PAPER_PI,
     config_tables=_config_tables,
     oracle_model=_linear_model,
-    reference=ReferenceTable(
-        rows={
-            "historical": {"rmse_e1": (0.119, 0.011), "rmse_e2": (0.378, 0.034),
-                           "rmse_e3": (0.253, 0.024), "cumulative_reward": None},
-            "iql": {"rmse_e1": (0.121, 0.002), "rmse_e2": (0.380, 0.007),
-                    "rmse_e3": (0.300, 0.005), "cumulative_reward": None},
-            "hoflon": {"rmse_e1": (0.165, 0.026), "rmse_e2": (0.338, 0.029),
-                       "rmse_e3": (0.194, 0.039), "cumulative_reward": None},
-        },
-        note=PAPER_REWARD_NOTE,
-    ),
+    reference=_PAPER_REFERENCE,
     authors_layout=AuthorsLayout(
         name="authors-paper",
         columns=("run", "step", "Y1", "Y2", "Y3", "U1", "U2", "U3", "U4", "e1", "e2", "e3",

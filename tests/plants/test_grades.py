@@ -58,7 +58,7 @@ def test_grade_a_is_the_nominal_operating_point_exactly():
 def test_a_to_d_built_by_the_grade_machinery_is_todays_benchmark_bit_for_bit():
     built = PAPER_GRADES.scenario(PAPER, Transition("A", "D"))
     assert built is not PAPER and built.simulator is not PAPER.simulator
-    assert built.reference is PAPER.reference and built.spec is PAPER.spec
+    assert built.reference is PAPER.reference and built.spec == PAPER.spec
     back = PAPER.for_transition("C-F").for_transition("A-D")
     assert back.reference is PAPER.reference and back.behaviour == PAPER.behaviour
     ours = generate_dataset(built, 3, seed=7, n_steps=40).frame
@@ -92,6 +92,35 @@ def test_steady_state_inputs_by_hand():
         steady_state_inputs(gain, np.array([3.0]), np.zeros(2), low, np.array([1.0, 1.0]))
     with pytest.raises(PlantError, match="spare"):
         steady_state_inputs(np.ones((1, 3)), np.ones(1), np.zeros(3), -np.ones(3), np.ones(3))
+
+
+def test_steady_state_inputs_refuse_a_gain_that_cannot_hold_the_outputs():
+    # rank 1 for two outputs: [1, 0] is out of reach (the minimum-norm answer, [0.1, 0.1],
+    # moves the outputs by [0.2, 0.4])
+    gain = np.array([[1.0, 1.0], [2.0, 2.0]])
+    for change in ([1.0, 0.0], [1.0, 2.0]):  # even a reachable change: the grade is not pinned
+        with pytest.raises(PlantError, match="cannot be held") as err:
+            steady_state_inputs(gain, np.array(change), np.zeros(2), -np.ones(2), np.ones(2))
+        assert "\n" not in str(err.value)
+    # a full-rank gain: the answer moves the outputs by exactly the change
+    gain = np.array([[1.0, 0.5, 0.0], [0.0, 1.0, 2.0]])
+    u = steady_state_inputs(gain, np.array([0.3, -0.2]), np.zeros(3), -np.ones(3), np.ones(3))
+    np.testing.assert_allclose(gain @ u, [0.3, -0.2], atol=1e-12)
+
+
+def test_a_grade_change_is_built_from_the_definition_it_is_given():
+    from dataclasses import replace
+
+    tuned = replace(PAPER.behaviour, kp=(1.0, 0.2, 0.1, 0.2))
+    longer = replace(PAPER.spec, n_steps=40)
+    mine = replace(PAPER, spec=longer, behaviour=tuned)
+    changed = mine.for_transition("C-F")
+    assert changed.behaviour.kp == tuned.kp and changed.spec.n_steps == 40
+    assert changed.behaviour.bias == PAPER_GRADES.inputs["C"]
+    assert changed.spec.setpoint == PAPER_GRADES.setpoints["F"]
+    back = changed.for_transition("A-D")
+    assert back.behaviour == mine.behaviour and back.spec == mine.spec
+    assert back.reference == PAPER.reference
 
 
 @pytest.mark.parametrize(("start", "target"), [("C", "F"), ("B", "A"), ("G", "E")])
