@@ -63,7 +63,7 @@ def _render(definition: Any, summary: dict[str, Any], report: Any) -> None:
     spec = definition.spec
     headers, cells = comparison_cells(spec, summary["table"], summary["best_historical"], 3)
     counts = "/".join(dict.fromkeys(str(row["n_episodes"]) for row in summary["table"]))
-    change = f" {definition.transition_label}" if definition.transition else ""
+    change = "".join(f" {label}" for label in definition.transition_record().values())
     title = (
         f"{spec.id}{change}: mean ± std over {counts} episodes (historical: {summary['dataset']})"
     )

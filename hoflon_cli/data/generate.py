@@ -6,10 +6,11 @@ batch (in a joblib worker when ``jobs > 1``); because an episode's numbers do no
 batch, the frame is identical whatever ``jobs`` is.
 
 Grade changes (docs/method.md §4.1). On a plant with grades, run r of a change other than the
-plant's default uses its transition's stream (:meth:`GradeTable.spawn_key`), so a transition's
-runs are the same in a dataset of that transition alone as in a mixed dataset
-(:func:`generate_mixed`). A dataset holding any such run has a ``transition`` column; one whose
-runs are all the default change is written exactly as before grades existed.
+plant's default uses its transition's stream (:meth:`GradeTable.change_spawn_key`), so a
+transition's runs are the same in a dataset of that transition alone as in a mixed dataset
+(:func:`generate_mixed`, planned once by :func:`plan_mixed`). A dataset holding any such run
+has a ``transition`` column; one whose runs are all the default change is written exactly as
+before grades existed.
 """
 
 from __future__ import annotations
@@ -37,6 +38,8 @@ if TYPE_CHECKING:  # pragma: no cover
 
 __all__ = [
     "GeneratedDataset",
+    "MixedRuns",
+    "plan_mixed",
     "generate_dataset",
     "generate_mixed",
     "run_spawn_key",
@@ -61,17 +64,12 @@ def run_generators(seed: int, n_runs: int) -> list[np.random.Generator]:
     return [np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(n_runs)]
 
 
-def _is_default(definition: PlantDefinition) -> bool:
-    grades = definition.grades
-    return grades is None or definition.transition in (None, grades.default)
-
-
 def run_spawn_key(definition: PlantDefinition, run: int) -> tuple[int, ...]:
     """Spawn key of run ``run`` of the plant's task: ``(run,)``, or its grade change's stream."""
-    if _is_default(definition):
+    if definition.is_default_transition:
         return (int(run),)
     assert definition.grades is not None and definition.transition is not None
-    return definition.grades.spawn_key(definition.transition, run)
+    return definition.grades.change_spawn_key(definition.transition, run)
 
 
 def _chunk_bounds(n_runs: int, n_chunks: int) -> list[tuple[int, int]]:
@@ -145,13 +143,74 @@ def generate_dataset(
     return _generate(definition, [(definition, n_runs)], options, progress)
 
 
-def generate_mixed(
+@dataclass(frozen=True)
+class MixedRuns:
+    """A mixed dataset's plan, checked and with its held-out changes drawn (:func:`plan_mixed`)."""
+
+    listed: tuple[Transition, ...]
+    """The transitions listed, in order."""
+    held_out: tuple[Transition, ...]
+    """The ones drawn to get no runs, in list order."""
+    runs_per_transition: int
+    """Runs of every other transition."""
+    seed: int
+    """The dataset's root seed (it also drew ``held_out``)."""
+
+    @property
+    def generated(self) -> tuple[Transition, ...]:
+        """The transitions that get runs, in list order."""
+        return tuple(t for t in self.listed if t not in self.held_out)
+
+    @property
+    def n_runs(self) -> int:
+        """Runs of the whole dataset."""
+        return self.runs_per_transition * len(self.generated)
+
+    def record(self) -> dict[str, Any]:
+        """The file metadata's ``transitions`` entry (JSON-able)."""
+        return {
+            "listed": [t.label for t in self.listed],
+            "held_out": [t.label for t in self.held_out],
+            "generated": [t.label for t in self.generated],
+            "runs_per_transition": self.runs_per_transition,
+            "hold_out_draw": {"entropy": self.seed, "spawn_key": [HOLD_OUT_SPAWN_KEY]},
+        }
+
+
+def plan_mixed(
     plant: str | PlantDefinition,
     transitions: Sequence[Transition],
     runs_per_transition: int,
     seed: int = 0,
     *,
     n_held_out: int = 0,
+) -> MixedRuns:
+    """Check a mixed dataset's options and draw its held-out transitions, once.
+
+    ``n_held_out`` of ``transitions`` are drawn from the seed's hold-out stream
+    (:meth:`GradeTable.held_out`); the others get ``runs_per_transition`` runs each.
+
+    Raises:
+        PlantError: A plant without grades, an empty list, a hold-out that leaves nothing to
+            generate.
+        ConfigError: Non-positive counts.
+    """
+    definition = get_plant(plant)
+    grades = definition.grades
+    if grades is None:
+        raise PlantError(f"plant {definition.short} has no grades: it has one task to generate")
+    if not transitions:
+        raise PlantError("--transitions needs at least one transition")
+    per_transition = _check_int("--runs-per-transition", runs_per_transition, 1)
+    seed = _check_int("seed", seed, 0)
+    held_out = grades.held_out(tuple(transitions), _check_int("--hold-out", n_held_out, 0), seed)
+    return MixedRuns(tuple(transitions), held_out, per_transition, seed)
+
+
+def generate_mixed(
+    plant: str | PlantDefinition,
+    runs: MixedRuns,
+    *,
     jobs: int = 1,
     progress: Callable[[int], None] | None = None,
     n_steps: int | None = None,
@@ -161,38 +220,27 @@ def generate_mixed(
 ) -> GeneratedDataset:
     """Behaviour-PI runs of several grade changes in one dataset (docs/method.md §4.1).
 
-    ``n_held_out`` of ``transitions`` are drawn from the seed's hold-out stream
-    (:meth:`GradeTable.held_out`) and get no runs; each other transition gets
-    ``runs_per_transition`` runs, numbered on in list order, each the same as in a dataset of
-    that transition alone. The frame's ``transition`` column names each run's change; the
-    metadata records the list, the held-out transitions and how they were drawn.
+    ``runs`` (:func:`plan_mixed`) says which: each generated transition gets
+    ``runs.runs_per_transition`` runs, numbered on in list order, each the same as in a dataset
+    of that transition alone; the held-out ones get none. The frame's ``transition`` column
+    names each run's change; the metadata records the list, the held-out transitions and how
+    they were drawn.
 
     Raises:
-        PlantError: A plant without grades, a hold-out that leaves nothing to generate.
-        ConfigError: Non-positive counts.
+        PlantError: A plant without grades.
+        ConfigError: A bad worker count.
     """
     definition = get_plant(plant)
-    grades = definition.grades
-    if grades is None:
+    if definition.grades is None:
         raise PlantError(f"plant {definition.short} has no grades: it has one task to generate")
-    if not transitions:
-        raise PlantError("--transitions needs at least one transition")
-    per_transition = _check_int("runs per transition", runs_per_transition, 1)
-    seed = _check_int("seed", seed, 0)
-    held_out = grades.held_out(transitions, _check_int("hold-out", n_held_out, 0), seed)
-    kept = [t for t in transitions if t not in held_out]
-    groups = [(definition.for_transition(t.label), per_transition) for t in kept]
+    per_transition = runs.runs_per_transition
+    groups = [(definition.for_transition(t.label), per_transition) for t in runs.generated]
     options = _Options(
-        seed, _check_int("jobs", jobs, 1), n_steps, plant_params, True, None, backend, scheduler
-    )
+        runs.seed, _check_int("jobs", jobs, 1), n_steps, plant_params, True, None, backend,
+        scheduler,
+    )  # fmt: skip
     generated = _generate(definition, groups, options, progress)
-    generated.metadata["transitions"] = {
-        "listed": [t.label for t in transitions],
-        "held_out": [t.label for t in held_out],
-        "generated": [t.label for t in kept],
-        "runs_per_transition": per_transition,
-        "hold_out_draw": {"entropy": seed, "spawn_key": [HOLD_OUT_SPAWN_KEY]},
-    }
+    generated.metadata["transitions"] = runs.record()
     return generated
 
 
@@ -240,10 +288,10 @@ def _generate(
     import pandas as pd
 
     frame = pd.concat([p[0] for p in parts], ignore_index=True)
-    labelled = not all(_is_default(task) for task, _ in groups)
-    if labelled:  # every run's change, beside the plant's columns
+    labelled = not all(task.is_default_transition for task, _ in groups)
+    if labelled:  # every run's change, beside the plant's columns, mapped by run id
         labels = [task.transition_label for task, n in groups for _ in range(n)]
-        frame[TRANSITION_COLUMN] = np.repeat(np.array(labels, dtype=object), sims[0].n_steps)
+        frame[TRANSITION_COLUMN] = np.array(labels, dtype=object)[frame["run_id"].to_numpy()]
     keys = [run_spawn_key(task, r) for task, n in groups for r in range(n)]
     spec = definition.spec if len(groups) > 1 else groups[0][0].spec
     metadata = {
@@ -290,7 +338,7 @@ def simulate_episode(
     )
     frame = traj.to_pandas(run_ids=[0])
     definition = get_plant(plant)
-    if not _is_default(definition):  # labelled as a dataset of that change would be
+    if not definition.is_default_transition:  # labelled as a dataset of that change would be
         frame[TRANSITION_COLUMN] = definition.transition_label
     return frame
 

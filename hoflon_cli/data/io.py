@@ -8,7 +8,12 @@ violation becomes one line naming the column or run, never a traceback further d
 A dataset of a plant with grades may carry one text column after the plant's columns,
 ``transition``, naming each run's grade change (``"C-F"``; constant within a run). A dataset
 without it holds the plant's default change (the paper machine's A -> D): every dataset written
-before grade changes existed.
+before grade changes existed. Reading checks the column against the plant's grade table: a plant
+without grades has no such column, and every value is one of the table's FROM-TO changes. A file
+whose metadata holds some changes out (``transitions.held_out``, a mixed dataset) and that
+still has runs of one of them is refused, not filtered: a held-out change is there to be unseen
+by training, and a file contradicting its own record was edited or mislabelled
+(docs/method.md §4.1).
 """
 
 from __future__ import annotations
@@ -24,7 +29,10 @@ import pandas as pd
 from hoflon_cli.errors import DatasetError
 
 if TYPE_CHECKING:
+    from collections.abc import Collection
+
     from hoflon_cli.plants.base import PlantSpec
+    from hoflon_cli.plants.grades import GradeTable
 
 __all__ = [
     "DATASET_SCHEMA_VERSION",
@@ -37,6 +45,7 @@ __all__ = [
     "write_dataset",
     "read_dataset",
     "validate_dataset",
+    "check_held_out",
 ]
 
 DATASET_SCHEMA_VERSION = 2
@@ -97,11 +106,17 @@ def write_dataset(frame: pd.DataFrame, metadata: dict[str, Any], path: Path) -> 
         temp.unlink(missing_ok=True)
 
 
-def read_dataset(path: Path | str, spec: PlantSpec | None = None) -> tuple[pd.DataFrame, dict]:
+def read_dataset(
+    path: Path | str, spec: PlantSpec | None = None, *, grades: GradeTable | None = None
+) -> tuple[pd.DataFrame, dict]:
     """Read and (when ``spec`` is given) validate a dataset file.
 
+    ``grades``: the plant's grade table, which a ``transition`` column is checked against (None:
+    the plant has no grades, and a ``transition`` column is refused).
+
     Raises:
-        DatasetError: unreadable/truncated file, another plant's data, or a validation failure.
+        DatasetError: unreadable/truncated file, another plant's data, a validation failure, or
+            runs of a change its metadata holds out.
     """
     import pyarrow as pa
     import pyarrow.parquet as pq
@@ -128,8 +143,28 @@ def read_dataset(path: Path | str, spec: PlantSpec | None = None) -> tuple[pd.Da
     frame = table.to_pandas()
     if spec is not None:
         _check_metadata(metadata, spec, str(path))
-        frame = validate_dataset(frame, spec, source=str(path))
+        frame = validate_dataset(frame, spec, source=str(path), grades=grades)
+        record = metadata.get("transitions")
+        if isinstance(record, dict):
+            check_held_out(frame, record.get("held_out") or (), str(path))
     return frame, metadata
+
+
+def check_held_out(frame: pd.DataFrame, held_out: Collection[str], source: str) -> None:
+    """Refuse a frame with a run of a held-out change (module docstring).
+
+    Raises:
+        DatasetError: naming the first such run and its change.
+    """
+    if not held_out or TRANSITION_COLUMN not in frame.columns:
+        return
+    labels = run_transitions(frame, None)
+    bad = labels[labels.isin(list(held_out))]
+    if len(bad):
+        raise DatasetError(
+            f"{source}: run {int(bad.index[0])} is of {bad.iloc[0]}, which the dataset holds "
+            f"out ({', '.join(held_out)}): a held-out change must not reach training"
+        )
 
 
 def _check_metadata(metadata: dict[str, Any], spec: PlantSpec, source: str) -> None:
@@ -152,13 +187,19 @@ def _names(names: list[str] | tuple[str, ...], limit: int = 6) -> str:
 
 
 def validate_dataset(
-    frame: pd.DataFrame, spec: PlantSpec, *, source: str = "dataset"
+    frame: pd.DataFrame,
+    spec: PlantSpec,
+    *,
+    source: str = "dataset",
+    grades: GradeTable | None = None,
 ) -> pd.DataFrame:
     """Check a frame against the plant's column spec and return it in canonical form.
 
     Canonical form: exactly ``spec.columns`` in order, int64 ``run_id``/``step``, float64
     signals, rows sorted by run then step (the check refuses unsorted input rather than
-    silently reordering it, since that usually means two logs were concatenated wrongly).
+    silently reordering it, since that usually means two logs were concatenated wrongly); then
+    the ``transition`` column if the frame has one, each value a FROM-TO change of ``grades``
+    (None: the plant has no grades, and the column is refused).
 
     Raises:
         DatasetError: naming the first problem found (column, run, step).
@@ -203,21 +244,34 @@ def validate_dataset(
         out[name] = values
     _check_contiguity(out["run_id"], out["step"], source)
     if labelled:
-        out[TRANSITION_COLUMN] = _check_transitions(frame[TRANSITION_COLUMN], out["run_id"], source)
+        column = frame[TRANSITION_COLUMN]
+        out[TRANSITION_COLUMN] = _check_transitions(column, out["run_id"], spec, grades, source)
         expected.append(TRANSITION_COLUMN)
     return pd.DataFrame(out, columns=expected)
 
 
-def _check_transitions(column: pd.Series, run_id: np.ndarray, source: str) -> np.ndarray:
-    """The ``transition`` column as text: FROM-TO everywhere, one value per run."""
+def _check_transitions(
+    column: pd.Series,
+    run_id: np.ndarray,
+    spec: PlantSpec,
+    grades: GradeTable | None,
+    source: str,
+) -> np.ndarray:
+    """The ``transition`` column as text: a change of the plant's grades, one value per run."""
     values = column.to_numpy(dtype=object)
-    for i, value in enumerate(values):
-        parts = value.split("-") if isinstance(value, str) else []
-        if len(parts) != 2 or not all(parts) or parts[0] == parts[1]:
-            raise DatasetError(
-                f"{source}: column 'transition' must name a grade change FROM-TO, got "
-                f"{value!r} at run {int(run_id[i])}"
-            )
+    if grades is None:
+        raise DatasetError(
+            f"{source}: column 'transition' ({values[0]!r} at run {int(run_id[0])}) is for a "
+            f"plant with grade changes; {spec.id} has none"
+        )
+    known = [t.label for t in grades.transitions()]
+    unknown = np.flatnonzero(~pd.Series(values).isin(known).to_numpy())
+    if len(unknown):
+        i = int(unknown[0])
+        raise DatasetError(
+            f"{source}: column 'transition' must name a grade change FROM-TO of {spec.id}'s "
+            f"grades ({', '.join(grades.names)}), got {values[i]!r} at run {int(run_id[i])}"
+        )
     changes = np.flatnonzero((values[1:] != values[:-1]) & (run_id[1:] == run_id[:-1]))
     if len(changes):
         raise DatasetError(

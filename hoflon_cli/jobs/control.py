@@ -71,9 +71,10 @@ def control_settings(
 def _at_rest(plant: PlantDefinition, settings: Any, field: str) -> Any:
     """On another grade change, a_{-1} set to the default change's start inputs becomes the
     start grade's: the MVs at rest where the episode starts (docs/method.md §3.6)."""
-    grades, change = plant.grades, plant.transition
-    if grades is None or change is None or change == grades.default:
+    if plant.is_default_transition:
         return settings
+    grades, change = plant.grades, plant.transition
+    assert grades is not None and change is not None
     if tuple(getattr(settings, field)) != tuple(grades.inputs[grades.default.start]):
         return settings  # a value set on purpose stays
     return dataclasses.replace(settings, **{field: tuple(grades.inputs[change.start])})
@@ -172,6 +173,9 @@ def control(
     models = resolve_models(
         store, spec, strategy, artifact=artifact, critic=critic, aae=aae, iql=iql
     )
+    # read (and validate) the historical runs of this change before the episodes, so a bad
+    # dataset file fails before the work
+    historical = historical_metrics(models.dataset, plant)
     agent = build_policy(plant, strategy, models, settings)
     with progress(f"{spec.short}: {strategy} episodes", episodes) as advance:
         rollout = evaluate(
@@ -205,13 +209,12 @@ def control(
         "n_episodes": episodes,
         "n_steps": steps or spec.n_steps,
         "seed": seed,
-        **({"transition": plant.transition_label} if plant.transition else {}),
+        **plant.transition_record(),
         "jobs": jobs,
         "solver": solver_name,
         "control": config_to_dict(settings) if strategy in ("hoflon", *ORACLES) else None,
         "safety_limits": rollout.metadata.get("safety_limits", []),
     }
-    historical = historical_metrics(models.dataset, plant)
 
     def fill(writer: Any) -> None:
         rollout.frame.to_parquet(writer.path / "steps.parquet", index=False)

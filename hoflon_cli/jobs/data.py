@@ -10,21 +10,24 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from hoflon_cli.data.io import DATASET_FILE, read_dataset, write_dataset
+from hoflon_cli.data.io import DATASET_FILE, check_held_out, read_dataset, write_dataset
 from hoflon_cli.errors import HoflonError, PlantError, StoreError
 from hoflon_cli.jobs.store import Commit, ProgressFactory, no_progress
 from hoflon_cli.plants.base import PlantSpec
 from hoflon_cli.plants.definition import PlantDefinition
-from hoflon_cli.plants.grades import Transition
+from hoflon_cli.plants.registry import REGISTRY
 from hoflon_cli.store import Artifact, ArtifactStore
+
+if TYPE_CHECKING:  # pragma: no cover
+    from hoflon_cli.data.generate import MixedRuns
+    from hoflon_cli.plants.grades import GradeTable
 
 __all__ = [
     "LoadedDataset",
     "SimulationResult",
     "GenerationResult",
-    "MixedRuns",
     "mixed_runs",
     "simulate",
     "generate",
@@ -155,7 +158,7 @@ def simulate(
         "plant": spec.id,
         "policy": policy,
         "seed": seed,
-        **({"transition": plant.transition_label} if plant.transition else {}),
+        **plant.transition_record(),
         "steps": int(len(frame)),
         "cumulative_reward": float(metrics["cumulative_reward"]),
         "rmse": {name: float(metrics[f"rmse_{name}"]) for name in spec.errors},
@@ -165,8 +168,8 @@ def simulate(
         },
     }
     if out is not None:
-        labels = {"transition": plant.transition_label} if plant.transition else {}
-        write_dataset(frame, {"plant": spec.id, "policy": policy, "seed": seed, **labels}, out)
+        metadata = {"plant": spec.id, "policy": policy, "seed": seed, **plant.transition_record()}
+        write_dataset(frame, metadata, out)
         summary["out"] = str(out)
     if plot is not None:
         from hoflon_cli.report.figures import save_figure, trajectory_figure
@@ -191,23 +194,6 @@ def dataset_metrics(frame: Any, spec: PlantSpec) -> tuple[dict[str, Any], dict[s
     return metrics, summary
 
 
-@dataclass(frozen=True)
-class MixedRuns:
-    """What ``generate-data --transitions`` asks for, checked (docs/method.md §4.1)."""
-
-    listed: tuple[Transition, ...]
-    """The transitions listed, in order."""
-    held_out: tuple[Transition, ...]
-    """The ones drawn to get no runs."""
-    runs_per_transition: int
-    """Runs of every other transition."""
-
-    @property
-    def generated(self) -> tuple[Transition, ...]:
-        """The transitions that get runs, in list order."""
-        return tuple(t for t in self.listed if t not in self.held_out)
-
-
 def mixed_runs(
     plant: PlantDefinition,
     transitions: str,
@@ -215,12 +201,15 @@ def mixed_runs(
     hold_out: int | None,
     seed: int,
 ) -> MixedRuns:
-    """Check the options of a mixed dataset and draw its held-out transitions.
+    """Parse the options of a mixed dataset; :func:`~hoflon_cli.data.generate.plan_mixed`
+    checks the counts and draws the held-out transitions (once).
 
     Raises:
         HoflonError: A plant without grades, a bad list, a missing or bad count, a hold-out
             that leaves nothing to generate.
     """
+    from hoflon_cli.data.generate import plan_mixed
+
     if plant.grades is None:
         raise PlantError(
             f"plant {plant.short} has no grades: --transitions is for a plant with grade "
@@ -229,10 +218,7 @@ def mixed_runs(
     listed = plant.grades.parse_list(transitions)
     if runs_per_transition is None:
         raise HoflonError("--transitions needs --runs-per-transition N (the runs of each)")
-    if runs_per_transition < 1:
-        raise HoflonError(f"--runs-per-transition must be at least 1, got {runs_per_transition}")
-    held_out = plant.grades.held_out(listed, hold_out or 0, seed)
-    return MixedRuns(listed, held_out, runs_per_transition)
+    return plan_mixed(plant, listed, runs_per_transition, seed, n_held_out=hold_out or 0)
 
 
 def _generation_plan(
@@ -261,7 +247,7 @@ def _generation_plan(
     if runs is not None:
         raise HoflonError("with --transitions, give --runs-per-transition N instead of --runs")
     mixed = mixed_runs(plant, transitions, runs_per_transition, hold_out, seed)
-    return plant, mixed.runs_per_transition * len(mixed.generated), mixed
+    return plant, mixed.n_runs, mixed
 
 
 def dataset_transitions(artifact: Artifact, plant: PlantDefinition) -> tuple[str, ...]:
@@ -303,7 +289,7 @@ def historical_metrics(dataset: Artifact, plant: PlantDefinition) -> dict[str, A
         return {}
     if len(held) == 1:
         return dict(dataset.metrics)
-    frame, _ = read_dataset(dataset.file(DATASET_FILE), plant.spec)
+    frame, _ = read_dataset(dataset.file(DATASET_FILE), plant.spec, grades=plant.grades)
     return dataset_metrics(transition_runs(frame, plant), plant.spec)[0]
 
 
@@ -354,9 +340,8 @@ def generate(
             )  # fmt: skip
         else:
             generated = generate_mixed(
-                task, mixed.listed, mixed.runs_per_transition, seed, n_held_out=len(mixed.held_out),
-                jobs=jobs, progress=advance, backend=backend, scheduler=scheduler,
-            )  # fmt: skip
+                task, mixed, jobs=jobs, progress=advance, backend=backend, scheduler=scheduler
+            )
     metrics, summary = dataset_metrics(generated.frame, spec)
     config: dict[str, Any] = {
         "plant": spec.id,
@@ -371,8 +356,8 @@ def generate(
             runs_per_transition=mixed.runs_per_transition,
         )
         metrics["transitions"] = [t.label for t in mixed.generated]
-    elif task is not plant:  # a grade change other than the plant's default
-        config["transition"] = task.transition_label
+    else:  # a grade change other than the plant's default is named; the default is not
+        config.update(task.transition_record())
 
     def fill(writer: Any) -> None:
         write_dataset(generated.frame, generated.metadata, writer.path / DATASET_FILE)
@@ -383,15 +368,24 @@ def generate(
     return GenerationResult(artifact, metrics, summary)
 
 
-def load_dataset(store: ArtifactStore, ref: str, spec: PlantSpec) -> LoadedDataset:
+def load_dataset(
+    store: ArtifactStore, ref: str, plant: PlantSpec | PlantDefinition
+) -> LoadedDataset:
     """Resolve ``--dataset``: a store reference (latest, vN, tag, id) or a ``.parquet`` path.
+
+    ``plant``: the plant's definition, or its spec (a registered plant's grade table is then
+    found by its id). A ``transition`` column is checked against the plant's grades, and a
+    dataset with runs of a change it holds out (in its file's metadata or its manifest) is
+    refused (docs/method.md §4.1).
 
     Raises:
         DatasetError: for a bad file; StoreError/ArtifactError for a bad reference.
     """
+    spec = plant.spec if isinstance(plant, PlantDefinition) else plant
+    grades = _grades_of(plant)
     candidate = Path(ref)
     if ref.endswith(".parquet") or (candidate.exists() and candidate.is_file()):
-        frame, metadata = read_dataset(candidate, spec)
+        frame, metadata = read_dataset(candidate, spec, grades=grades)
         return LoadedDataset(frame, metadata, None, str(candidate))
     if ref == "latest" and store.latest("dataset", spec.id, verify=False) is None:
         raise StoreError(
@@ -399,5 +393,14 @@ def load_dataset(store: ArtifactStore, ref: str, spec: PlantSpec) -> LoadedDatas
             f"--plant {spec.short} --runs 100"
         )
     artifact = store.resolve(ref, kind="dataset", plant=spec.id)
-    frame, metadata = read_dataset(artifact.file(DATASET_FILE), spec)
+    frame, metadata = read_dataset(artifact.file(DATASET_FILE), spec, grades=grades)
+    check_held_out(frame, artifact.config.get("held_out") or (), artifact.id)
     return LoadedDataset(frame, metadata, artifact, artifact.id)
+
+
+def _grades_of(plant: PlantSpec | PlantDefinition) -> GradeTable | None:
+    """The plant's grade table: the definition's, or that of the plant registered by the id."""
+    if isinstance(plant, PlantDefinition):
+        return plant.grades
+    found = REGISTRY.find(plant.id)
+    return None if found is None or found.id != plant.id else found.grades

@@ -232,19 +232,13 @@ def gather_inputs(
         models=models,
         selection="explicit" if rollout_refs else "newest per strategy",
         warnings=tuple(warnings),
-        stress=_select_stress(store, spec) if plant.transition == _default(plant) else (),
+        stress=_select_stress(store, spec) if plant.is_default_transition else (),
     )
 
 
 def _other_change(plant: PlantDefinition) -> str | None:
     """The label of the plant's grade change if it is not the default one, else None."""
-    if plant.transition is None or plant.transition == _default(plant):
-        return None
-    return plant.transition.label
-
-
-def _default(plant: PlantDefinition) -> Any:
-    return None if plant.grades is None else plant.grades.default
+    return plant.transition_record().get("transition")
 
 
 def _historical_dataset(
@@ -350,7 +344,7 @@ def report(
     spec = plant.spec
     inputs = gather_inputs(store, plant, rollout_refs)
     commit = Commit(store, "report", spec.id)
-    historical, _ = read_dataset(inputs.dataset.file(DATASET_FILE), spec)
+    historical, _ = read_dataset(inputs.dataset.file(DATASET_FILE), spec, grades=plant.grades)
     historical = transition_runs(historical, plant)
     labels = rollout_labels(list(inputs.rollouts))
     rollouts = [
@@ -362,7 +356,7 @@ def report(
         "selection": inputs.selection,
         "rollouts": [r.artifact.id for r in rollouts],
         "dataset": inputs.dataset.id,
-        **({"transition": plant.transition_label} if plant.transition else {}),
+        **plant.transition_record(),
     }
     written: dict[str, Any] = {}
 

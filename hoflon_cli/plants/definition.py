@@ -176,6 +176,26 @@ class PlantDefinition:
         """``"A-D"``: the grade change this definition runs; None for a plant without grades."""
         return None if self.transition is None else self.transition.label
 
+    @property
+    def is_default_transition(self) -> bool:
+        """Whether this definition runs the plant's own task: no grades, or the default change.
+
+        The one test of "is this the default change?": a dataset, a rollout, a report or a
+        ``simulate`` of the default change is recorded exactly as before grades existed.
+        """
+        return self.grades is None or self.transition in (None, self.grades.default)
+
+    def transition_record(self) -> dict[str, str]:
+        """``{"transition": "C-F"}`` for a grade change other than the default, else ``{}``.
+
+        What a manifest, summary or file metadata adds for the change it ran: nothing for the
+        default change, so its artifacts keep the bytes they had before grades existed.
+        """
+        if self.is_default_transition:
+            return {}
+        assert self.transition is not None  # a plant with grades off its default change
+        return {"transition": self.transition.label}
+
     def for_transition(self, text: str | None) -> PlantDefinition:
         """The plant on the grade change ``text`` (``"C-F"``); None: this definition.
 

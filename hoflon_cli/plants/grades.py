@@ -200,10 +200,12 @@ class GradeTable:
         """Position of a grade in the table."""
         return self.names.index(grade)
 
-    def spawn_key(self, transition: Transition, run: int) -> tuple[int, ...]:
-        """Spawn key of run ``run`` of ``transition`` (module docstring)."""
-        if transition == self.default:
-            return (int(run),)
+    def change_spawn_key(self, transition: Transition, run: int) -> tuple[int, ...]:
+        """Spawn key of run ``run`` of a change other than the default (module docstring).
+
+        Whether a change is the default one is the definition's to say
+        (:attr:`PlantDefinition.is_default_transition`); its runs keep key ``(run,)``.
+        """
         return (
             GRADE_SPAWN_KEY,
             self.index(transition.start),

@@ -2,20 +2,24 @@
 
 On the toy store (tests/conftest.py: an A -> D dataset of the paper machine and the small
 models trained on it): a mixed dataset whose held-out changes get no runs and reach no
-training set; control on another change (the A -> D models, evaluated there); a report on that
-change; A -> D unchanged by ``--transition A-D``; and every bad input a one-line error that
-leaves the store as it was.
+training set (and a file carrying runs of a change it holds out refused); control on another
+change (the A -> D models, evaluated there); a report on that change; A -> D artifacts the
+bytes they were before grade changes (hashes pinned at commit ab60c66), with or without
+``--transition A-D``; and every bad input a one-line error that leaves the store as it was.
 """
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
 
-from hoflon_cli.data.io import TRANSITION_COLUMN, read_dataset
+from hoflon_cli.data.generate import generate_dataset, generate_mixed, plan_mixed
+from hoflon_cli.data.io import TRANSITION_COLUMN, read_dataset, write_dataset
+from hoflon_cli.errors import DatasetError
 from hoflon_cli.plants import PAPER
 from hoflon_cli.plants.paper import GRADES, PAPER_GRADES, Y_NOMINAL
 from hoflon_cli.store import ArtifactStore
@@ -43,7 +47,7 @@ def test_a_mixed_dataset_keeps_its_held_out_changes_out_of_training(store, cli) 
     assert dataset.config["held_out"] == held_out
     assert dataset.config["transitions"] == LISTED.split(",")
     assert dataset.config["runs_per_transition"] == 2 and dataset.metrics["n_runs"] == 4
-    frame, metadata = read_dataset(dataset.file("data.parquet"), PAPER.spec)
+    frame, metadata = read_dataset(dataset.file("data.parquet"), PAPER.spec, grades=PAPER.grades)
     generated = [t for t in LISTED.split(",") if t not in held_out]
     runs = frame.groupby("run_id")[TRANSITION_COLUMN].first()
     assert list(runs) == [t for t in generated for _ in range(2)]
@@ -54,6 +58,93 @@ def test_a_mixed_dataset_keeps_its_held_out_changes_out_of_training(store, cli) 
     test_runs = critic.metrics["holdout_run_ids"]
     trained = set(runs.index) - set(test_runs)
     assert trained and not {runs[r] for r in trained} & set(held_out)
+    cli(store, "train-aae", "--plant", "paper", "--profile", "small", "--dataset", dataset.id)
+    aae = artifacts.latest("aae", PAPER.id)
+    assert dataset.id in aae.parents
+    trained = set(runs.index) - set(aae.metrics["holdout_run_ids"])
+    assert trained and not {runs[r] for r in trained} & set(held_out)
+
+
+def test_training_refuses_a_file_with_runs_of_a_change_it_holds_out(store, cli) -> None:
+    listed = PAPER_GRADES.parse_list(LISTED)
+    plan = plan_mixed(PAPER, listed, 2, seed=SEED, n_held_out=1)
+    made = generate_mixed(PAPER, plan, n_steps=20)
+    edited = made.frame.copy()
+    edited.loc[edited["run_id"] == 0, TRANSITION_COLUMN] = plan.held_out[0].label
+    path = store.parent / "edited.parquet"
+    write_dataset(edited, made.metadata, path)
+    before = _files(store)
+    for kind in ("critic", "aae"):
+        args = ("--plant", "paper", "--profile", "small", "--dataset", str(path))
+        result = cli(store, f"train-{kind}", *args, ok=False)
+        assert result.exit_code not in (0, 1), result.output
+        assert f"run 0 is of {plan.held_out[0].label}" in result.output
+        assert len(result.output.strip().splitlines()) == 1
+    assert _files(store) == before
+
+
+def test_control_reads_the_historical_runs_before_the_episodes(store, cli, monkeypatch) -> None:
+    import hoflon_cli.evaluate.closed_loop as closed_loop
+    import hoflon_cli.jobs.data as data_job
+    from hoflon_cli.jobs.control import control
+
+    dataset = ArtifactStore(store).resolve(_mixed(cli, store)["artifact"])
+    generated = [t for t in LISTED.split(",") if t not in dataset.config["held_out"]]
+
+    def bad_file(*args, **kwargs):
+        raise DatasetError("a bad dataset file")
+
+    def no_episodes(*args, **kwargs):
+        raise AssertionError("the episodes ran before the dataset was read")
+
+    monkeypatch.setattr(data_job, "read_dataset", bad_file)
+    monkeypatch.setattr(closed_loop, "evaluate", no_episodes)
+    with pytest.raises(DatasetError, match="a bad dataset file"):
+        control(
+            ArtifactStore(store), PAPER, "pi", episodes=1, steps=4, artifact=dataset.id,
+            transition=generated[-1],
+        )  # fmt: skip
+
+
+# Produced at commit ab60c66 (before grade changes), with this venv's pyarrow/pandas: an A -> D
+# dataset file (generate_dataset(PAPER, 2, seed=7, n_steps=20), write_dataset), a PI rollout's
+# steps.parquet (control --policy pi --episodes 2 --steps 12 --seed 3) and simulate --out
+# (--seed 3 --steps 15). A new pyarrow writes other bytes: regenerate them at ab60c66
+# (git worktree add /tmp/ab60 ab60c66; PYTHONPATH=/tmp/ab60 .venv/bin/python ...).
+AB60C66_SHA256 = {
+    "dataset": "64e858fde6b3ae6ee08fa73d56207b3f1180446a5fcb29b7e161378faa45b003",
+    "steps": "c26eac205bb52c35230427764059ecac92afbd34e335b84c98b152d5b3188ee8",
+    "simulate": "caab553535aa1013eb38c1ebd75a6a299e0d7b0d3bc9901e7ffd02c6202d00e7",
+}
+AB60C66_ROLLOUT_CONFIG = {
+    "strategy": "pi", "plant": "paper-machine", "n_episodes": 2, "n_steps": 12, "seed": 3,
+    "jobs": 1, "solver": None, "control": None,
+    "safety_limits": ["|dU1| <= 50 per step", "|dU2| <= 20 per step",
+                      "|dU3| <= 0.2 per step", "|dU4| <= 10 per step"],
+}  # fmt: skip
+AB60C66_SIMULATE_KEYS = {"plant", "policy", "seed", "steps", "cumulative_reward", "rmse", "final"}
+
+
+def _sha(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def test_a_to_d_artifacts_are_the_bytes_written_before_grade_changes(store, cli) -> None:
+    generated = generate_dataset(PAPER, 2, seed=7, n_steps=20)
+    path = store.parent / "a-d.parquet"
+    write_dataset(generated.frame, generated.metadata, path)
+    assert _sha(path) == AB60C66_SHA256["dataset"]
+    for on in ((), ("--transition", "A-D")):
+        run = ("control", "--plant", "paper", "--policy", "pi", "--episodes", "2")
+        made = cli.json_out(cli(store, *run, "--steps", "12", "--seed", "3", *on, json=True))
+        rollout = ArtifactStore(store).resolve(made["artifact"])
+        assert _sha(rollout.file("steps.parquet")) == AB60C66_SHA256["steps"]
+        assert dict(rollout.config) == AB60C66_ROLLOUT_CONFIG
+        out = store.parent / "sim.parquet"
+        simulate = ("simulate", "--plant", "paper", "--seed", "3", "--steps", "15", *on)
+        summary = cli.json_out(cli(store, *simulate, "--out", str(out), json=True))
+        assert _sha(out) == AB60C66_SHA256["simulate"]
+        assert set(summary) == AB60C66_SIMULATE_KEYS | {"out"}
 
 
 def test_control_and_report_on_another_grade_change(store, cli) -> None:
@@ -104,11 +195,11 @@ def test_transition_a_d_is_the_default_bit_for_bit(store, cli) -> None:
     simulate = ("simulate", "--plant", "paper", "--seed", "3")
     plain = cli.json_out(cli(store, *simulate, json=True))
     named = cli.json_out(cli(store, *simulate, "--transition", "A-D", json=True))
-    assert plain == named and plain["transition"] == "A-D"
+    assert plain == named and "transition" not in plain  # A -> D records no change
     out = store.parent / "g-a.parquet"
     other = cli.json_out(cli(store, *simulate, "--transition", "G-A", "--out", str(out), json=True))
     assert other["cumulative_reward"] != plain["cumulative_reward"]
-    frame, metadata = read_dataset(out, PAPER.spec)
+    frame, metadata = read_dataset(out, PAPER.spec, grades=PAPER.grades)
     assert set(frame[TRANSITION_COLUMN]) == {"G-A"} and metadata["transition"] == "G-A"
 
 

@@ -48,6 +48,15 @@ def test_the_steady_state_of_every_grade_reproduces_its_outputs_inside_the_bound
     np.testing.assert_allclose(PAPER_GRADES.setpoints[grade], expected, rtol=0, atol=0)
 
 
+def test_only_another_change_than_the_default_is_recorded():
+    assert PAPER.is_default_transition and PAPER.transition_record() == {}
+    assert PAPER.for_transition("C-F").for_transition("A-D").transition_record() == {}
+    assert POLY.is_default_transition and POLY.transition_record() == {}
+    changed = PAPER.for_transition("c-f")
+    assert not changed.is_default_transition
+    assert changed.transition_record() == {"transition": "C-F"}
+
+
 def test_grade_a_is_the_nominal_operating_point_exactly():
     assert PAPER_GRADES.inputs["A"] == tuple(U_NOMINAL_SCALED) == PAPER.behaviour.bias
     assert np.array_equal(PAPER_GRADES.states["A"], np.zeros(10))
