@@ -3,8 +3,8 @@
 On the toy store (tests/conftest.py: an A -> D dataset of the paper machine and the small
 models trained on it): a mixed dataset whose held-out changes get no runs and reach no
 training set (and a file carrying runs of a change it holds out refused); control on another
-change (the A -> D models, evaluated there); a report on that change; A -> D artifacts the
-bytes they were before grade changes (hashes pinned at commit ab60c66), with or without
+change (the A -> D models, evaluated there); a report on that change; A -> D artifacts holding
+what they held before grade changes (content hashes pinned at commit ab60c66), with or without
 ``--transition A-D``; and every bad input a one-line error that leaves the store as it was.
 """
 
@@ -109,12 +109,12 @@ def test_control_reads_the_historical_runs_before_the_episodes(store, cli, monke
 # Produced at commit ab60c66 (before grade changes), with this venv's pyarrow/pandas: an A -> D
 # dataset file (generate_dataset(PAPER, 2, seed=7, n_steps=20), write_dataset), a PI rollout's
 # steps.parquet (control --policy pi --episodes 2 --steps 12 --seed 3) and simulate --out
-# (--seed 3 --steps 15). A new pyarrow writes other bytes: regenerate them at ab60c66
-# (git worktree add /tmp/ab60 ab60c66; PYTHONPATH=/tmp/ab60 .venv/bin/python ...).
+# (--seed 3 --steps 15), hashed by content (_sha): the files' bytes were checked equal to
+# ab60c66's too. To regenerate: git worktree add /tmp/ab60 ab60c66; PYTHONPATH=/tmp/ab60 ...
 AB60C66_SHA256 = {
-    "dataset": "64e858fde6b3ae6ee08fa73d56207b3f1180446a5fcb29b7e161378faa45b003",
-    "steps": "c26eac205bb52c35230427764059ecac92afbd34e335b84c98b152d5b3188ee8",
-    "simulate": "caab553535aa1013eb38c1ebd75a6a299e0d7b0d3bc9901e7ffd02c6202d00e7",
+    "dataset": "97a1bb135dde74cd47322d4e7848f13fdbda8291cd930034ccfa690f9c3e08c7",
+    "steps": "4bce0754cd3225be91e3592e6c1f140ff5157abfa7c32a80d9769a8095b6cef7",
+    "simulate": "4c1831415c7ae6654994099d7a09396a0f1d608e61ea4b00147e2f362432f847",
 }
 AB60C66_ROLLOUT_CONFIG = {
     "strategy": "pi", "plant": "paper-machine", "n_episodes": 2, "n_steps": 12, "seed": 3,
@@ -126,7 +126,22 @@ AB60C66_SIMULATE_KEYS = {"plant", "policy", "seed", "steps", "cumulative_reward"
 
 
 def _sha(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+    """SHA-256 of a Parquet file's content: hoflon's metadata, then every column's name, type
+    and values. Not of its bytes, which name the pyarrow that wrote them (``created_by``) and
+    carry pandas' own metadata with its version: a new pyarrow or pandas changes those, not the
+    data."""
+    import pyarrow.parquet as pq
+
+    table = pq.read_table(path)
+    digest = hashlib.sha256((table.schema.metadata or {}).get(b"hoflon", b""))
+    for field, column in zip(table.schema, table.columns, strict=True):
+        digest.update(f"\n{field.name}:{field.type}\n".encode())
+        values = column.to_numpy(zero_copy_only=False)
+        if values.dtype == object:
+            digest.update("\x1f".join(map(str, values)).encode())
+        else:
+            digest.update(np.ascontiguousarray(values).tobytes())
+    return digest.hexdigest()
 
 
 def test_a_to_d_artifacts_are_the_bytes_written_before_grade_changes(store, cli) -> None:
