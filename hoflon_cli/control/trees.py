@@ -197,8 +197,9 @@ class CriticTrees:
             if count >= 0:
                 break
             self._room *= 2
+        sizes = None if self.lattice is None else self.lattice.sizes
         return ReducedTrees(
-            nodes[:count], values[:count], roots, depth, self.base_score, self.n_actions
+            nodes[:count], values[:count], roots, depth, self.base_score, self.n_actions, sizes
         )
 
 
@@ -217,6 +218,7 @@ class ReducedTrees:
         depth: np.ndarray,
         base_score: np.float32,
         n_actions: int,
+        lattice_sizes: tuple[int, ...] | None = None,
     ) -> None:
         self.nodes = nodes
         self.values = values
@@ -224,6 +226,9 @@ class ReducedTrees:
         self.depth = depth
         self.base_score = base_score
         self.n_actions = n_actions
+        self.lattice_sizes = lattice_sizes
+        """Lattice indices along each action of the lattice whose split positions the nodes
+        carry (None: trees reduced without one, which have no line searches)."""
 
     @property
     def n(self) -> int:
@@ -239,6 +244,7 @@ class ReducedTrees:
             self.depth[episodes],
             self.base_score,
             self.n_actions,
+            self.lattice_sizes,
         )
 
     def score(self, candidates: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray | None:
@@ -287,9 +293,11 @@ class ReducedTrees:
         Returns:
             (n, K_axis + 2) float64: Q̂ minus the base score, up to float32 rounding.
         """
+        size = len(edges[0]) + 3  # the bound low, the cells between the edges, the bound high
+        if self.lattice_sizes is None or self.lattice_sizes[axis] != size:
+            raise ValueError("line searches need the lattice these trees were reduced with")
         actions = np.asarray(actions, dtype=np.float64)
         on_bound = np.ascontiguousarray((actions <= low) | (actions >= high))
-        size = len(edges[0]) + 3  # the bound low, the cells between the edges, the bound high
         steps = kernels.reduced_line_kernel(
             self.nodes,
             self.values,

@@ -174,6 +174,23 @@ def test_the_node_table_grows_without_changing_anything(toy: Any) -> None:
     assert tight.trees._room > 1
 
 
+def test_a_line_needs_the_lattice_the_trees_were_reduced_with(toy: Any) -> None:
+    spec = get_plant("paper").spec
+    critic = toy["paper"].critic
+    lined = _objective(spec, critic)
+    plain = Objective(spec, critic, NoManifold(spec), knots=critic_action_knots(critic, spec))
+    assert lined.trees is not None and plain.trees is not None and plain.trees.lattice is None
+    state = _state(spec, 2, 9)
+    edges = lined.trees.line_edges(0)
+    actions = np.tile(spec.action_low, (2, 1))
+    reduced = plain.problem(*state).reduced  # no lattice: its nodes carry no split positions
+    with pytest.raises(ValueError, match="lattice these trees were reduced with"):
+        reduced.line(actions, 0, edges, spec.action_low, spec.action_high)
+    shorter = (edges[0][:-1], edges[1], edges[2])  # another lattice along the same action
+    with pytest.raises(ValueError, match="lattice these trees were reduced with"):
+        lined.problem(*state).reduced.line(actions, 0, shorter, spec.action_low, spec.action_high)
+
+
 def test_missing_actions_are_scored_on_full_rows(toy: Any) -> None:
     spec = get_plant("poly").spec
     critic = toy["poly"].critic
