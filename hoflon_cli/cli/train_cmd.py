@@ -48,12 +48,21 @@ def _render(definition: Any, result: Any, headline: Headline) -> None:
 
 
 def _critic_headline(m: dict[str, Any]) -> list[tuple[str, str]]:
-    return [
+    rows = [
         ("hold-out R² (whole runs)", f"{m['r2_holdout_runs']:.4f}"),
         ("train R²", f"{m['r2_train']:.4f}"),
         ("train / test runs", f"{m['n_train_runs']} / {m['n_test_runs']}"),
-        ("train time", f"{m['train_seconds']:.1f} s"),
     ]
+    if m.get("members", 1) > 1:  # a bootstrap ensemble: its mean above, its spread here
+        rows += [
+            ("members", f"{m['members']} (member 0 alone: R² {m['r2_holdout_runs_member0']:.4f})"),
+            ("95 % intervals cover (hold-out)", f"{100 * m['coverage95_holdout_runs']:.1f} %"),
+            (
+                "mean σ hold-out / train",
+                f"{m['sigma_holdout_mean']:.1f} / {m['sigma_train_mean']:.1f}",
+            ),
+        ]
+    return [*rows, ("train time", f"{m['train_seconds']:.1f} s")]
 
 
 def _aae_headline(m: dict[str, Any]) -> list[tuple[str, str]]:

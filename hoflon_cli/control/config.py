@@ -118,6 +118,10 @@ class ControlConfig:
     """Transient weight of the manifold penalty φ_lat."""
     w_du: float = 0.025
     """Transient weight of the move penalty ‖a − a_{k−1}‖²."""
+    kappa: float = 0.0
+    """κ of the critic term μ − κσ with a critic ensemble (``[critic] members``): how many of
+    the members' standard deviations are taken off their mean (0: the mean; a single critic
+    has σ = 0, so κ changes nothing there)."""
     settled_w_q: float | None = None
     """Critic weight once settled (None: same as ``w_q``)."""
     settled_w_ae: float | None = None
@@ -174,7 +178,7 @@ class ControlConfig:
             )
         if self.phi_space not in ("raw", "scaled"):
             raise ConfigError(f"phi_space must be 'raw' or 'scaled', got {self.phi_space!r}")
-        for name in ("w_q", "w_ae", "w_du", "settled_w_q", "settled_w_ae", "settled_w_du"):
+        for name in ("w_q", "w_ae", "w_du", "kappa", "settled_w_q", "settled_w_ae", "settled_w_du"):
             value = getattr(self, name)
             if value is not None and not value >= 0.0:  # also refuses NaN
                 raise ConfigError(

@@ -186,6 +186,7 @@ class DecisionMaker:
             knots=knots,
             exact_lines=config.exact_lines,
             critic_backend=config.critic_backend,
+            kappa=config.kappa,
         )
         warp = knots if config.batched.warp == "critic" else None
         self.solver = make_solver(config, spec.action_low, spec.action_high, warp)

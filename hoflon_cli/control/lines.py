@@ -25,9 +25,9 @@ import numpy as np
 from hoflon_cli.control.tree_kernels import full_line_kernel
 
 if TYPE_CHECKING:
-    from hoflon_cli.control.trees import CriticTrees
+    from hoflon_cli.control.trees import CriticTrees, EnsembleTrees
 
-__all__ = ["ActionLattice", "CriticLines", "float32_cell_range"]
+__all__ = ["ActionLattice", "CriticLines", "EnsembleLines", "critic_lines", "float32_cell_range"]
 
 
 def float32_cell_range(edges: np.ndarray, cell: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -214,3 +214,35 @@ class CriticLines:
             high,
         )
         return np.cumsum(steps, axis=1)[:, :size]
+
+
+class EnsembleLines:
+    """:class:`CriticLines` of every member of a critic ensemble, valued μ − κσ.
+
+    Args:
+        trees: The ensemble's packed trees, with their (shared) lattice.
+    """
+
+    def __init__(self, trees: EnsembleTrees) -> None:
+        self.members = [CriticLines(member) for member in trees.members]
+        self.kappa = trees.kappa
+        self.lattice: ActionLattice = self.members[0].lattice
+
+    def line(
+        self, rows: np.ndarray, held: np.ndarray | None, unheld: np.ndarray, axis: int
+    ) -> np.ndarray:
+        """μ − κσ at every lattice cell of ``axis`` (:meth:`CriticLines.line`'s arguments)."""
+        from hoflon_cli.learn.ensemble import lower_bound
+
+        values = [
+            member.line(rows, held, unheld, axis) + np.float64(member.trees.base_score)
+            for member in self.members
+        ]
+        return lower_bound(np.stack(values, axis=-1), self.kappa)
+
+
+def critic_lines(trees: CriticTrees | EnsembleTrees) -> CriticLines | EnsembleLines:
+    """The line walks of a critic's trees (one critic or an ensemble)."""
+    if hasattr(trees, "members"):
+        return EnsembleLines(trees)  # type: ignore[arg-type]
+    return CriticLines(trees)  # type: ignore[arg-type]

@@ -21,8 +21,14 @@ from typing import TYPE_CHECKING, Any, Protocol
 import numpy as np
 
 from hoflon_cli.control.features import FeatureLayout, FeatureRows, model_features
-from hoflon_cli.control.lines import ActionLattice, CriticLines
-from hoflon_cli.control.trees import ReducedTrees, critic_action_knots, critic_trees
+from hoflon_cli.control.lines import ActionLattice, critic_lines
+from hoflon_cli.control.trees import (
+    EnsembleReduced,
+    ReducedTrees,
+    critic_action_knots,
+    critic_members,
+    critic_trees,
+)
 
 if TYPE_CHECKING:
     from hoflon_cli.plants.base import PlantSpec
@@ -188,6 +194,8 @@ class Objective:
             once per step to their action splits, :mod:`hoflon_cli.control.trees`; values
             bit-identical to XGBoost's) or "xgboost" (``critic.predict`` on full rows, the line
             searches over the full trees). A critic without trees always uses ``predict``.
+        kappa: With a critic ensemble (``critic.members``), the critic term is μ − κσ over its
+            members (κ = 0: their mean); a single critic has σ = 0.
     """
 
     def __init__(
@@ -201,11 +209,14 @@ class Objective:
         knots: Sequence[np.ndarray] | None = None,
         exact_lines: bool = False,
         critic_backend: str = "compiled",
+        kappa: float = 0.0,
     ) -> None:
         if critic_backend not in CRITIC_BACKENDS:
             raise ValueError(f"unknown critic backend {critic_backend!r}")
         self.spec = spec
         self.critic = critic
+        self.kappa = float(kappa)
+        self._members = critic_members(critic)
         self.aae = aae
         self.phi_space = phi_space
         self.scales = scales if scales is not None else ObjectiveScales()
@@ -222,10 +233,10 @@ class Objective:
         lattice = None
         if exact_lines and knots is not None:
             lattice = ActionLattice(spec.action_low, spec.action_high, knots)
-        self.trees = critic_trees(critic, self.critic_layout, spec, lattice)
+        self.trees = critic_trees(critic, self.critic_layout, spec, lattice, self.kappa)
         self.lines = None
         if lattice is not None and self.trees is not None:
-            self.lines = CriticLines(self.trees)
+            self.lines = critic_lines(self.trees)
         # the reduced trees score candidates; None: the critic's own predict
         self.compiled = self.trees if critic_backend == "compiled" else None
         # which held-integrator column belongs to each action (−1: none)
@@ -239,9 +250,14 @@ class Objective:
         """Critic predictions for critic rows, as float64."""
         if self.compiled is not None:
             return self.compiled.predict(rows).astype(np.float64)
+        if len(self._members) > 1:
+            from hoflon_cli.learn.ensemble import lower_bound
+
+            values = [np.asarray(m.predict(rows), dtype=np.float64) for m in self._members]
+            return lower_bound(np.stack(values, axis=-1), self.kappa).reshape(len(rows))
         return np.asarray(self.critic.predict(rows), dtype=np.float64).reshape(len(rows))
 
-    def reduce(self, base: FeatureRows) -> ReducedTrees:
+    def reduce(self, base: FeatureRows) -> ReducedTrees | EnsembleReduced:
         """The critic's trees reduced to their action splits for each episode of ``base``."""
         if self.trees is None:
             raise ValueError("the critic has no trees to reduce")
@@ -356,7 +372,7 @@ class StepProblem:
         aae_base: FeatureRows,
         previous: np.ndarray,
         weights: np.ndarray,
-        reduced: ReducedTrees | None = None,
+        reduced: ReducedTrees | EnsembleReduced | None = None,
     ) -> None:
         self.objective = objective
         self._critic_base = critic_base
@@ -465,7 +481,7 @@ class StepProblem:
         return objective.phi_lat(objective.aae_layout.with_actions(base, candidates))
 
     @property
-    def reduced(self) -> ReducedTrees:
+    def reduced(self) -> ReducedTrees | EnsembleReduced:
         """The critic's trees reduced to this step's action splits (built on first use)."""
         if self._reduced is None:
             self._reduced = self.objective.reduce(self._critic_base)

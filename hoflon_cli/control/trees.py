@@ -36,7 +36,15 @@ if TYPE_CHECKING:
     from hoflon_cli.control.lines import ActionLattice
     from hoflon_cli.plants.base import PlantSpec
 
-__all__ = ["CriticTrees", "ReducedTrees", "critic_trees", "critic_action_knots"]
+__all__ = [
+    "CriticTrees",
+    "ReducedTrees",
+    "EnsembleTrees",
+    "EnsembleReduced",
+    "critic_trees",
+    "critic_action_knots",
+    "critic_members",
+]
 
 _MAX_DEPTH = 100
 """Deepest tree the walks take (their stacks have 256 entries)."""
@@ -310,6 +318,97 @@ class ReducedTrees:
         return np.cumsum(steps, axis=1)[:, :size]
 
 
+class EnsembleTrees:
+    """The trees of every member of a critic ensemble on one lattice, valued μ − κσ.
+
+    Each member is packed and reduced on its own (:class:`CriticTrees`), so each member's
+    values are its XGBoost predictions bit for bit; they are combined in float64 by
+    :func:`~hoflon_cli.learn.ensemble.lower_bound`.
+
+    Args:
+        members: Each member's packed trees (tagged with the same lattice, or none).
+        kappa: Weight κ of the members' spread.
+    """
+
+    def __init__(self, members: Sequence[CriticTrees], kappa: float) -> None:
+        if len(members) < 2:
+            raise ValueError("an ensemble of trees needs two members or more")
+        self.members = tuple(members)
+        self.kappa = float(kappa)
+        self.lattice = self.members[0].lattice
+        self.n_actions = self.members[0].n_actions
+        self.integrator_columns = self.members[0].integrator_columns
+
+    def line_edges(self, axis: int) -> tuple[np.ndarray, np.float32, np.float32]:
+        """The shared lattice along ``axis`` (:meth:`CriticTrees.line_edges`)."""
+        return self.members[0].line_edges(axis)
+
+    def predict(self, rows: np.ndarray) -> np.ndarray:
+        """μ − κσ of full critic rows (n, n_features), float64."""
+        from hoflon_cli.learn.ensemble import lower_bound
+
+        values = np.stack([m.predict(rows) for m in self.members], axis=-1)
+        return lower_bound(values, self.kappa)
+
+    def reduce(self, rows: np.ndarray, held: np.ndarray | None) -> EnsembleReduced:
+        """Every member's trees reduced for N episodes (:meth:`CriticTrees.reduce`)."""
+        return EnsembleReduced([m.reduce(rows, held) for m in self.members], self.kappa)
+
+
+class EnsembleReduced:
+    """Every member's :class:`ReducedTrees` for the same episodes, valued μ − κσ."""
+
+    def __init__(self, members: Sequence[ReducedTrees], kappa: float) -> None:
+        self.members = tuple(members)
+        self.kappa = kappa
+        self.lattice_sizes = self.members[0].lattice_sizes
+
+    @property
+    def n(self) -> int:
+        """Number of episodes."""
+        return self.members[0].n
+
+    def take(self, episodes: Any) -> EnsembleReduced:
+        """The trees of some episodes."""
+        return EnsembleReduced([m.take(episodes) for m in self.members], self.kappa)
+
+    def score(self, candidates: np.ndarray, low: np.ndarray, high: np.ndarray) -> np.ndarray | None:
+        """μ − κσ of candidates (n, m, d), float64 (n, m); None as :meth:`ReducedTrees.score`."""
+        from hoflon_cli.learn.ensemble import lower_bound
+
+        values = []
+        for member in self.members:
+            scored = member.score(candidates, low, high)
+            if scored is None:
+                return None
+            values.append(scored)
+        return lower_bound(np.stack(values, axis=-1), self.kappa)
+
+    def line(
+        self,
+        actions: np.ndarray,
+        axis: int,
+        edges: tuple[np.ndarray, np.float32, np.float32],
+        low: np.ndarray,
+        high: np.ndarray,
+    ) -> np.ndarray:
+        """μ − κσ at every lattice cell along ``axis`` (:meth:`ReducedTrees.line` of each
+        member plus its base score), (n, K_axis + 2) float64."""
+        from hoflon_cli.learn.ensemble import lower_bound
+
+        values = [
+            member.line(actions, axis, edges, low, high) + np.float64(member.base_score)
+            for member in self.members
+        ]
+        return lower_bound(np.stack(values, axis=-1), self.kappa)
+
+
+def critic_members(critic: Any) -> tuple[Any, ...]:
+    """The members of a critic ensemble (``critic.members``), or the critic itself alone."""
+    members = getattr(critic, "members", None)
+    return tuple(members) if members else (critic,)
+
+
 def _critic_forest(critic: Any) -> Forest | None:
     """The trees of an XGBoost critic (``critic.booster_``), or None when it has none."""
     from hoflon_cli.learn.forest import read_forest
@@ -324,16 +423,34 @@ def _critic_forest(critic: Any) -> Forest | None:
 
 
 def critic_trees(
-    critic: Any, layout: FeatureLayout, spec: PlantSpec, lattice: ActionLattice | None = None
-) -> CriticTrees | None:
+    critic: Any,
+    layout: FeatureLayout,
+    spec: PlantSpec,
+    lattice: ActionLattice | None = None,
+    kappa: float = 0.0,
+) -> CriticTrees | EnsembleTrees | None:
     """The tagged trees of an XGBoost critic, or None when it has none the walks can read.
 
     Args:
-        critic: The critic (its trees are ``critic.booster_``).
+        critic: The critic (its trees are ``critic.booster_``), or an ensemble of such critics
+            (``critic.members``: :class:`EnsembleTrees` valued μ − κσ; one member: its trees).
         layout: The critic's feature layout.
         spec: The plant spec.
         lattice: The cells along each action, for line searches (None: no lines).
+        kappa: Weight κ of an ensemble's spread.
     """
+    members = critic_members(critic)
+    if len(members) > 1:
+        trees = [_member_trees(m, layout, spec, lattice) for m in members]
+        if any(t is None for t in trees):
+            return None
+        return EnsembleTrees(trees, kappa)  # type: ignore[arg-type]
+    return _member_trees(members[0], layout, spec, lattice)
+
+
+def _member_trees(
+    critic: Any, layout: FeatureLayout, spec: PlantSpec, lattice: ActionLattice | None
+) -> CriticTrees | None:
     forest = _critic_forest(critic)
     if forest is None:
         return None
@@ -359,17 +476,19 @@ def critic_action_knots(critic: Any, spec: PlantSpec) -> list[np.ndarray] | None
 
     Reads ``critic.booster_`` (a fitted ``xgboost.Booster``) through
     :func:`~hoflon_cli.learn.forest.read_forest`; the feature order is the critic's
-    ``features`` (default ``spec.critic_features``).
+    ``features`` (default ``spec.critic_features``). For an ensemble, the union of its
+    members' thresholds (the cells on which every member, hence μ − κσ, is constant).
     """
-    forest = _critic_forest(critic)
-    if forest is None:
-        return None
     from hoflon_cli.control.features import model_features
 
-    features = list(model_features(critic, spec.critic_features))
-    inner = ~forest.is_leaf
-    split = forest.threshold.astype(np.float64)
-    feature = forest.feature
-    return [
-        np.unique(split[inner & (feature == features.index(name))]) for name in spec.action_names
-    ]
+    knots: list[list[np.ndarray]] = [[] for _ in spec.action_names]
+    for member in critic_members(critic):
+        forest = _critic_forest(member)
+        if forest is None:
+            return None
+        features = list(model_features(member, spec.critic_features))
+        inner = ~forest.is_leaf
+        split = forest.threshold.astype(np.float64)
+        for j, name in enumerate(spec.action_names):
+            knots[j].append(split[inner & (forest.feature == features.index(name))])
+    return [np.unique(np.concatenate(k)) for k in knots]

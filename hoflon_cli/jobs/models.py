@@ -154,10 +154,10 @@ def load_critic_and_aae(
         ArtifactError: A model of another plant, or with features the plant does not define.
     """
     from hoflon_cli.learn.aae import AdversarialAutoencoder
-    from hoflon_cli.learn.critic import QCritic
+    from hoflon_cli.learn.ensemble import load_critic
 
     spec = plant.spec
-    critic = QCritic.load(models.critic.path, plant=spec.id, features=spec.critic_features)
+    critic = load_critic(models.critic.path, plant=spec.id, features=spec.critic_features)
     aae = AdversarialAutoencoder.load(models.aae.path, plant=spec.id, scoring=manifold_pass)
     allowed = (tuple(spec.aae_features), tuple(spec.aae_features_with_integrators))
     if tuple(aae.features) not in allowed:

@@ -100,9 +100,9 @@ class _Kind:
 def _kind(kind: str) -> _Kind:
     """The trainer of ``kind`` (imported only when it trains: torch and xgboost are heavy)."""
     if kind == "critic":
-        from hoflon_cli.learn import critic
+        from hoflon_cli.learn import critic, ensemble
 
-        return _Kind(critic.CriticConfig, critic.train_critic, _trees, _critic_figures)
+        return _Kind(critic.CriticConfig, ensemble.train_critic_ensemble, _trees, _critic_figures)
     if kind == "aae":
         from hoflon_cli.learn import aae
 
@@ -115,7 +115,7 @@ def _kind(kind: str) -> _Kind:
 
 
 def _trees(config: Any, spec: PlantSpec) -> int:
-    return int(config.n_estimators)
+    return int(config.n_estimators) * int(config.members)
 
 
 def _epochs(config: Any, spec: PlantSpec) -> int:

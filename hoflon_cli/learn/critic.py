@@ -117,9 +117,14 @@ class CriticConfig:
     """Also fit a second model on a row-random 80/20 split and report its (leaky) R²."""
     n_jobs: int = 1
     """XGBoost threads for training and prediction; 0 means all cores (slow when shared)."""
+    members: int = 1
+    """Critics in a bootstrap ensemble (``hoflon_cli.learn.ensemble``): 1 is the single critic;
+    member 0 is always the critic on every training run, members 1… are fitted on bootstrap
+    resamples of whole training runs; the controller scores μ − κσ over them."""
 
     def __post_init__(self) -> None:
         require(0.0 <= self.gamma <= 1.0, "gamma", self.gamma, "in [0, 1]")
+        require(1 <= self.members <= 64, "members", self.members, "in [1, 64]")
         check_booster(self)
         check_holdout(self)
 
