@@ -53,9 +53,14 @@ def _critic_headline(m: dict[str, Any]) -> list[tuple[str, str]]:
         ("train R²", f"{m['r2_train']:.4f}"),
         ("train / test runs", f"{m['n_train_runs']} / {m['n_test_runs']}"),
     ]
-    if m.get("members", 1) > 1:  # a bootstrap ensemble: its mean above, its spread here
+    if m.get("members", 1) > 1:  # a bootstrap ensemble: its mean above, its spread below
+        rows.append(
+            ("members", f"{m['members']} (member 0 alone: R² {m['r2_holdout_runs_member0']:.4f})")
+        )
+    if m.get("model") == "sparse-gp":
+        rows.append(("model", f"sparse GP, {m['inducing']} inducing inputs"))
+    if "coverage95_holdout_runs" in m:
         rows += [
-            ("members", f"{m['members']} (member 0 alone: R² {m['r2_holdout_runs_member0']:.4f})"),
             ("95 % intervals cover (hold-out)", f"{100 * m['coverage95_holdout_runs']:.1f} %"),
             (
                 "mean σ hold-out / train",

@@ -195,7 +195,8 @@ class Objective:
             bit-identical to XGBoost's) or "xgboost" (``critic.predict`` on full rows, the line
             searches over the full trees). A critic without trees always uses ``predict``.
         kappa: With a critic ensemble (``critic.members``), the critic term is μ − κσ over its
-            members (κ = 0: their mean); a single critic has σ = 0.
+            members (κ = 0: their mean); with a critic that has ``predict_mean_std`` (the
+            sparse GP), its mean minus κ standard deviations; a single XGBoost critic has σ = 0.
     """
 
     def __init__(
@@ -250,6 +251,10 @@ class Objective:
         """Critic predictions for critic rows, as float64."""
         if self.compiled is not None:
             return self.compiled.predict(rows).astype(np.float64)
+        spread = getattr(self.critic, "predict_mean_std", None)
+        if spread is not None:  # a critic with a standard deviation (the sparse GP)
+            mean, std = spread(rows)
+            return np.asarray(mean - self.kappa * std, dtype=np.float64).reshape(len(rows))
         if len(self._members) > 1:
             from hoflon_cli.learn.ensemble import lower_bound
 

@@ -154,7 +154,7 @@ def load_critic_and_aae(
         ArtifactError: A model of another plant, or with features the plant does not define.
     """
     from hoflon_cli.learn.aae import AdversarialAutoencoder
-    from hoflon_cli.learn.ensemble import load_critic
+    from hoflon_cli.learn.critics import load_critic
 
     spec = plant.spec
     critic = load_critic(models.critic.path, plant=spec.id, features=spec.critic_features)

@@ -100,9 +100,9 @@ class _Kind:
 def _kind(kind: str) -> _Kind:
     """The trainer of ``kind`` (imported only when it trains: torch and xgboost are heavy)."""
     if kind == "critic":
-        from hoflon_cli.learn import critic, ensemble
+        from hoflon_cli.learn import critic, critics
 
-        return _Kind(critic.CriticConfig, ensemble.train_critic_ensemble, _trees, _critic_figures)
+        return _Kind(critic.CriticConfig, critics.train_any_critic, _trees, _critic_figures)
     if kind == "aae":
         from hoflon_cli.learn import aae
 
@@ -115,6 +115,8 @@ def _kind(kind: str) -> _Kind:
 
 
 def _trees(config: Any, spec: PlantSpec) -> int:
+    if config.model == "sparse-gp":  # its Adam steps
+        return int(config.gp.iterations)
     return int(config.n_estimators) * int(config.members)
 
 

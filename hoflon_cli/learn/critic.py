@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
@@ -44,6 +44,7 @@ if TYPE_CHECKING:
 __all__ = [
     "BoosterConfig",
     "CriticConfig",
+    "SparseGPConfig",
     "QCritic",
     "train_critic",
     "fit_booster",
@@ -88,6 +89,31 @@ class BoosterConfig:
 
 
 @dataclass(frozen=True)
+class SparseGPConfig:
+    """Settings of the sparse-GP critic (``[critic.gp]``, used with ``model = "sparse-gp"``)."""
+
+    inducing: int = 500
+    """Inducing inputs M, at k-means centres of the (standardised) training rows."""
+    iterations: int = 150
+    """Adam steps on the Titsias bound."""
+    learning_rate: float = 0.05
+    """Adam's step size (on the log hyper-parameters)."""
+    max_rows: int = 6000
+    """Fit the hyper-parameters on at most this many training rows, evenly spaced over the
+    runs (0: all); the posterior always uses every training row. A step of the bound costs
+    O(rows · M²): about 0.75 s for 6 000 rows and 500 inducing inputs on one core here."""
+    jitter: float = 1e-6
+    """Added to the diagonal of K_ZZ (standardised units) for the factorisations."""
+
+    def __post_init__(self) -> None:
+        require(self.inducing >= 1, "inducing", self.inducing, ">= 1")
+        require(self.iterations >= 0, "iterations", self.iterations, ">= 0")
+        require(self.learning_rate > 0, "learning_rate", self.learning_rate, "> 0")
+        require(self.max_rows >= 0, "max_rows", self.max_rows, ">= 0")
+        require(self.jitter > 0, "jitter", self.jitter, "> 0")
+
+
+@dataclass(frozen=True)
 class CriticConfig:
     """Training settings of the Q-critic (defaults: poly; per-plant values live in TOML)."""
 
@@ -117,6 +143,11 @@ class CriticConfig:
     """Also fit a second model on a row-random 80/20 split and report its (leaky) R²."""
     n_jobs: int = 1
     """XGBoost threads for training and prediction; 0 means all cores (slow when shared)."""
+    model: Literal["xgboost", "sparse-gp"] = "xgboost"
+    """The regressor: XGBoost trees (the method's critic) or a sparse Gaussian process with a
+    standard deviation (``hoflon_cli.learn.sgp``, settings in ``gp``)."""
+    gp: SparseGPConfig = field(default_factory=SparseGPConfig)
+    """Settings of the sparse-GP critic (``[critic.gp]``)."""
     members: int = 1
     """Critics in a bootstrap ensemble (``hoflon_cli.learn.ensemble``): 1 is the single critic;
     member 0 is always the critic on every training run, members 1… are fitted on bootstrap
@@ -125,6 +156,15 @@ class CriticConfig:
     def __post_init__(self) -> None:
         require(0.0 <= self.gamma <= 1.0, "gamma", self.gamma, "in [0, 1]")
         require(1 <= self.members <= 64, "members", self.members, "in [1, 64]")
+        require(
+            self.model in ("xgboost", "sparse-gp"), "model", self.model, "'xgboost' or 'sparse-gp'"
+        )
+        require(
+            self.model == "xgboost" or self.members == 1,
+            "members",
+            self.members,
+            "1 with model = 'sparse-gp' (a GP has its own standard deviation)",
+        )
         check_booster(self)
         check_holdout(self)
 

@@ -40,7 +40,6 @@ __all__ = [
     "lower_bound",
     "bootstrap_rows",
     "train_critic_ensemble",
-    "load_critic",
     "interval_coverage",
 ]
 
@@ -184,21 +183,6 @@ class CriticEnsemble:
             member.return_stats_ = first.return_stats_
             members.append(member)
         return cls(members)
-
-
-def load_critic(
-    directory: Path | str,
-    *,
-    plant: Any = None,
-    features: Sequence[str] | None = None,
-    n_jobs: int | None = None,
-) -> QCritic | CriticEnsemble:
-    """The critic saved in ``directory``: a :class:`QCritic`, or a :class:`CriticEnsemble` when
-    ``model.json`` names more than one member."""
-    entry = read_model_json(directory, "critic").get("ensemble") or {}
-    if int(entry.get("members", 1)) > 1:
-        return CriticEnsemble.load(directory, plant=plant, features=features, n_jobs=n_jobs)
-    return QCritic.load(directory, plant=plant, features=features, n_jobs=n_jobs)
 
 
 def interval_coverage(truth: np.ndarray, mean: np.ndarray, std: np.ndarray) -> float:

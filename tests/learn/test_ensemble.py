@@ -18,11 +18,11 @@ import pytest
 from hoflon_cli.config import load_config
 from hoflon_cli.errors import ConfigError
 from hoflon_cli.learn.critic import CriticConfig, QCritic, train_critic
+from hoflon_cli.learn.critics import load_critic
 from hoflon_cli.learn.ensemble import (
     CriticEnsemble,
     bootstrap_rows,
     interval_coverage,
-    load_critic,
     lower_bound,
     train_critic_ensemble,
 )

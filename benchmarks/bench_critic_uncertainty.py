@@ -1,0 +1,161 @@
+"""Benchmark: the single critic against a bootstrap ensemble scored μ − κσ, in closed loop (JSON).
+
+On a store with a plant's dataset, AAE and two critics — the single one and an ensemble
+(``[critic] members = M``) trained on the same dataset — runs HOFLON with the shipped
+``[control]`` settings (or ``--config``) for ``--episodes`` episodes of the **validation**
+streams (the ones that choose settings; ``--purpose evaluation`` for the final table) with:
+the single critic (the baseline, in the same run), and the ensemble at every ``--kappa``. For
+each: mean, median, lowest and highest episode reward, the peak of the plant's safety-limited
+signal when it declares one (poly: the reactor temperature), the median solve time per step
+and the wall time; with the critics' own hold-out R², the ensemble's 95 % interval coverage on
+the held-out runs and its mean spread (from the artifacts' metrics).
+
+Usage::
+
+    .venv/bin/hoflon --store S train-critic --plant poly --config ens5.toml   # [critic] members = 5
+    .venv/bin/python benchmarks/bench_critic_uncertainty.py --store S --plant poly \\
+        --single critic/v1 --ensemble critic/v2 --kappa 0 1 3 --episodes 20 --jobs 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["main", "run"]
+
+
+def _reward_stats(rollout: Any) -> dict[str, Any]:
+    episodes = rollout.episodes
+    ok = episodes[episodes["status"] == "ok"]
+    reward = ok["cumulative_reward"].to_numpy(np.float64)
+    lowest = int(ok["run_id"].to_numpy()[int(np.argmin(reward))]) if len(reward) else None
+    return {
+        "episodes": len(episodes),
+        "failed": int((episodes["status"] != "ok").sum()),
+        "mean": float(reward.mean()) if len(reward) else None,
+        "median": float(np.median(reward)) if len(reward) else None,
+        "lowest": float(reward.min()) if len(reward) else None,
+        "lowest_run_id": lowest,
+        "highest": float(reward.max()) if len(reward) else None,
+    }
+
+
+def _peaks(plant: Any, rollout: Any) -> dict[str, Any]:
+    """Highest (lowest) value of every observation with a safety ceiling (floor), physical
+    units, and the episodes that crossed a limit."""
+    frame, spec = rollout.frame, plant.spec
+    limits = getattr(plant.make_simulator(), "safety", None)
+    out: dict[str, Any] = {}
+    if limits is None:
+        return out
+    for name, pick in [(n, np.max) for n in limits.ceilings] + [(n, np.min) for n in limits.floors]:
+        j = spec.observation_names.index(name)
+        out[name] = float(pick(spec.observations[j].to_physical(frame[name].to_numpy(np.float64))))
+    if "violations" in rollout.episodes.columns:
+        out["episodes_crossing"] = int((rollout.episodes["violations"] > 0).sum())
+    return out
+
+
+def run(args: argparse.Namespace) -> dict[str, Any]:
+    from hoflon_cli.config import load_config
+    from hoflon_cli.control.config import ControlConfig
+    from hoflon_cli.control.controller import HoflonController
+    from hoflon_cli.evaluate.closed_loop import evaluate
+    from hoflon_cli.jobs.models import load_critic_and_aae, resolve_models
+    from hoflon_cli.jobs.store import open_store
+    from hoflon_cli.plants.registry import get_plant
+
+    store = open_store(Path(args.store))
+    plant = get_plant(args.plant)
+    base = load_config(ControlConfig, plant, "control", path=args.config)
+    cases: list[tuple[str, str, float]] = [("single", args.single, 0.0)]
+    cases += [(f"ensemble kappa={k:g}", args.ensemble, k) for k in args.kappa]
+    loaded: dict[str, tuple[Any, Any, Any]] = {}
+    results = []
+    for label, critic_ref, kappa in cases:
+        if critic_ref not in loaded:
+            models = resolve_models(store, plant.spec, "hoflon", critic=critic_ref, aae=args.aae)
+            critic, aae = load_critic_and_aae(plant, models, manifold_pass=base.manifold_pass)
+            loaded[critic_ref] = (models, critic, aae)
+        models, critic, aae = loaded[critic_ref]
+        settings = replace(base, kappa=kappa)
+        print(f"{plant.spec.short}: {label} …", file=sys.stderr, flush=True)
+        started = time.perf_counter()
+        rollout = evaluate(
+            plant,
+            HoflonController(plant, critic, aae, settings),
+            args.episodes,
+            args.seed,
+            jobs=args.jobs,
+            purpose=args.purpose,
+            safety=True,
+        )
+        wall = time.perf_counter() - started
+        entry = {
+            "case": label,
+            "critic": models.critic.id,
+            "kappa": kappa,
+            "reward": _reward_stats(rollout),
+            "peaks": _peaks(plant, rollout),
+            "solve_ms_median": float(np.median(rollout.frame["solve_ms"].to_numpy())),
+            "wall_seconds": wall,
+        }
+        metrics = models.critic.metrics
+        entry["critic_metrics"] = {
+            k: metrics.get(k)
+            for k in (
+                "members",
+                "r2_holdout_runs",
+                "r2_holdout_runs_member0",
+                "coverage95_holdout_runs",
+                "sigma_holdout_mean",
+                "sigma_train_mean",
+            )
+            if k in metrics
+        }
+        print(f"  {json.dumps(entry['reward'])}", file=sys.stderr, flush=True)
+        results.append(entry)
+    baseline = results[0]
+    for entry in results:
+        entry["wall_ratio_to_single"] = entry["wall_seconds"] / baseline["wall_seconds"]
+        if entry["reward"]["mean"] is not None and baseline["reward"]["mean"] is not None:
+            entry["mean_minus_single"] = entry["reward"]["mean"] - baseline["reward"]["mean"]
+    return {
+        "benchmark": "critic_uncertainty",
+        "plant": plant.spec.id,
+        "purpose": args.purpose,
+        "episodes": args.episodes,
+        "seed": args.seed,
+        "jobs": args.jobs,
+        "config": str(args.config) if args.config else None,
+        "results": results,
+    }
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--store", required=True, help="store with the dataset, AAE and critics")
+    parser.add_argument("--plant", default="poly")
+    parser.add_argument("--single", required=True, help="the single critic (vN, tag or id)")
+    parser.add_argument("--ensemble", required=True, help="the ensemble critic (vN, tag or id)")
+    parser.add_argument("--aae", default=None, help="the AAE (default: newest on the dataset)")
+    parser.add_argument("--kappa", type=float, nargs="+", default=[0.0, 1.0, 3.0])
+    parser.add_argument("--episodes", type=int, default=20)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--purpose", choices=["validation", "evaluation"], default="validation")
+    parser.add_argument("--config", type=Path, default=None, help="a TOML with [control] tables")
+    args = parser.parse_args(argv)
+    print(json.dumps(run(args), indent=2))
+
+
+if __name__ == "__main__":
+    main()
