@@ -1,20 +1,22 @@
-"""Benchmark: the single critic against a bootstrap ensemble scored μ − κσ, in closed loop (JSON).
+"""Benchmark: the single critic against an uncertain one scored μ − κσ, in closed loop (JSON).
 
-On a store with a plant's dataset, AAE and two critics — the single one and an ensemble
-(``[critic] members = M``) trained on the same dataset — runs HOFLON with the shipped
-``[control]`` settings (or ``--config``) for ``--episodes`` episodes of the **validation**
-streams (the ones that choose settings; ``--purpose evaluation`` for the final table) with:
-the single critic (the baseline, in the same run), and the ensemble at every ``--kappa``. For
-each: mean, median, lowest and highest episode reward, the peak of the plant's safety-limited
-signal when it declares one (poly: the reactor temperature), the median solve time per step
-and the wall time; with the critics' own hold-out R², the ensemble's 95 % interval coverage on
-the held-out runs and its mean spread (from the artifacts' metrics).
+On a store with a plant's dataset, AAE and two critics trained on the same dataset — the single
+XGBoost critic and one with a spread (a bootstrap ensemble, ``[critic] members = M``, or the
+sparse GP, ``[critic] model = "sparse-gp"``) — runs HOFLON with the shipped ``[control]``
+settings (or ``--config``) for ``--episodes`` episodes of the **validation** streams (the ones
+that choose settings; ``--purpose evaluation`` for the final table): the single critic (the
+baseline, in the same run), then the uncertain one at every ``--kappa``. For each: mean,
+median, lowest and highest episode reward; the mean reward of the start-up (steps 0–9), the
+approach (10–49) and the steady state (50 on); the peak of every observation the plant caps
+(poly: the reactor temperature) and the episodes crossing a safety limit; the median solve
+time per step and the wall time; and the critic's own hold-out R², 95 % interval coverage on
+the held-out runs and mean spread (from its artifact's metrics).
 
 Usage::
 
     .venv/bin/hoflon --store S train-critic --plant poly --config ens5.toml   # [critic] members = 5
     .venv/bin/python benchmarks/bench_critic_uncertainty.py --store S --plant poly \\
-        --single critic/v1 --ensemble critic/v2 --kappa 0 1 3 --episodes 20 --jobs 2
+        --single v1 --uncertain v2 --kappa 0 1 3 --episodes 20 --jobs 2
 """
 
 from __future__ import annotations
@@ -48,6 +50,25 @@ def _reward_stats(rollout: Any) -> dict[str, Any]:
     }
 
 
+PHASES = ((0, 10), (10, 50), (50, None))
+"""Step ranges the reward is summed over (the start-up, the approach, the steady state)."""
+
+
+def _phases(rollout: Any) -> dict[str, float]:
+    """Mean over the finished episodes of the reward summed over each range of steps."""
+    frame = rollout.frame
+    ok = rollout.episodes.loc[rollout.episodes["status"] == "ok", "run_id"]
+    frame = frame[frame["run_id"].isin(ok)]
+    out = {}
+    for start, stop in PHASES:
+        inside = frame["step"] >= start
+        if stop is not None:
+            inside &= frame["step"] < stop
+        per_run = frame[inside].groupby("run_id")["reward"].sum()
+        out[f"steps {start}-{'end' if stop is None else stop - 1}"] = float(per_run.mean())
+    return out
+
+
 def _peaks(plant: Any, rollout: Any) -> dict[str, Any]:
     """Highest (lowest) value of every observation with a safety ceiling (floor), physical
     units, and the episodes that crossed a limit."""
@@ -77,7 +98,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     plant = get_plant(args.plant)
     base = load_config(ControlConfig, plant, "control", path=args.config)
     cases: list[tuple[str, str, float]] = [("single", args.single, 0.0)]
-    cases += [(f"ensemble kappa={k:g}", args.ensemble, k) for k in args.kappa]
+    cases += [(f"uncertain kappa={k:g}", args.uncertain, k) for k in args.kappa]
     loaded: dict[str, tuple[Any, Any, Any]] = {}
     results = []
     for label, critic_ref, kappa in cases:
@@ -104,11 +125,15 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "critic": models.critic.id,
             "kappa": kappa,
             "reward": _reward_stats(rollout),
+            "reward_by_phase": _phases(rollout),
             "peaks": _peaks(plant, rollout),
             "solve_ms_median": float(np.median(rollout.frame["solve_ms"].to_numpy())),
             "wall_seconds": wall,
         }
         metrics = models.critic.metrics
+        entry["critic_model"] = metrics.get("model") or (
+            f"ensemble of {metrics['members']}" if metrics.get("members", 1) > 1 else "xgboost"
+        )
         entry["critic_metrics"] = {
             k: metrics.get(k)
             for k in (
@@ -116,6 +141,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 "r2_holdout_runs",
                 "r2_holdout_runs_member0",
                 "coverage95_holdout_runs",
+                "coverage95_latent_holdout_runs",
                 "sigma_holdout_mean",
                 "sigma_train_mean",
             )
@@ -145,7 +171,12 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--store", required=True, help="store with the dataset, AAE and critics")
     parser.add_argument("--plant", default="poly")
     parser.add_argument("--single", required=True, help="the single critic (vN, tag or id)")
-    parser.add_argument("--ensemble", required=True, help="the ensemble critic (vN, tag or id)")
+    parser.add_argument(
+        "--uncertain",
+        "--ensemble",
+        required=True,
+        help="the critic with a spread: an ensemble or a sparse GP (vN, tag or id)",
+    )
     parser.add_argument("--aae", default=None, help="the AAE (default: newest on the dataset)")
     parser.add_argument("--kappa", type=float, nargs="+", default=[0.0, 1.0, 3.0])
     parser.add_argument("--episodes", type=int, default=20)

@@ -7,6 +7,7 @@ mean and the coverage of their 95 % intervals.
 
 from __future__ import annotations
 
+import json
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -125,3 +126,37 @@ def test_bad_member_counts_are_refused() -> None:
         CriticConfig(members=0)
     with pytest.raises(ConfigError, match="members"):
         CriticConfig(members=65)
+
+
+def test_the_cli_trains_an_ensemble_and_controls_with_it(
+    cli: Any, store: Path, tmp_path: Path
+) -> None:
+    critic_toml = tmp_path / "critic.toml"
+    critic_toml.write_text("[critic]\nmembers = 2\n")
+    result = cli(store, "train-critic", "--plant", "poly", "--profile", "small",
+                 "--config", str(critic_toml))  # fmt: skip
+    assert "members" in result.output and "95 % intervals cover" in result.output
+    folder = store / "polymerization-cstr" / "critic"
+    newest = sorted(folder.iterdir())[-1]
+    assert (newest / "member_1.ubj").is_file()
+    control_toml = tmp_path / "control.toml"
+    control_toml.write_text("[control]\nkappa = 0.5\n")
+    cli(store, "control", "--plant", "poly", "--profile", "small", "--episodes", "1",
+        "--steps", "5", "--config", str(control_toml))  # fmt: skip
+    rollouts = sorted((store / "polymerization-cstr" / "rollout").iterdir())
+    manifest = json.loads((rollouts[-1] / "manifest.json").read_text())
+    assert any(p.endswith(f"critic/v{int(newest.name[1:])}") for p in manifest["parents"])
+    assert manifest["config"]["control"]["kappa"] == 0.5
+
+
+def test_bad_critic_settings_store_nothing(cli: Any, store: Path, tmp_path: Path) -> None:
+    before = sorted(p.name for p in (store / "polymerization-cstr" / "critic").iterdir())
+    for body in ("[critic]\nmembers = 0\n", '[critic]\nmodel = "sparse-gp"\nmembers = 2\n'):
+        path = tmp_path / "bad.toml"
+        path.write_text(body)
+        result = cli(store, "train-critic", "--plant", "poly", "--config", str(path), ok=False)
+        assert result.exit_code != 0
+        assert "members" in result.output and "Traceback" not in result.output
+        assert len(result.output.strip().splitlines()) == 1
+    after = sorted(p.name for p in (store / "polymerization-cstr" / "critic").iterdir())
+    assert after == before
