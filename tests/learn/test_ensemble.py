@@ -160,3 +160,12 @@ def test_bad_critic_settings_store_nothing(cli: Any, store: Path, tmp_path: Path
         assert len(result.output.strip().splitlines()) == 1
     after = sorted(p.name for p in (store / "polymerization-cstr" / "critic").iterdir())
     assert after == before
+
+
+def test_the_shipped_example_configures_an_ensemble() -> None:
+    from hoflon_cli.control.config import ControlConfig
+
+    example = Path(__file__).resolve().parents[2] / "examples" / "uncertain_critic.toml"
+    plant = get_plant("poly")
+    assert load_config(CriticConfig, plant, "critic", path=example).members == 5
+    assert load_config(ControlConfig, plant, "control", path=example).kappa == 0.0
