@@ -29,7 +29,8 @@ _FOOTNOTE = (
     "safety limits. RMSEs to 3 decimals (all digits in "
     "the report files)."
 )
-_TERMINAL_DROPS = ("Σ|Δu|", "episodes")  # in the report files; dropped to fit 100 columns
+# in the report files; dropped to fit 100 columns (a non-finite episode also counts as failed)
+_TERMINAL_DROPS = ("Σ|Δu|", "episodes", "not finite")
 
 
 def _table(title: str, headers: list[str], cells: list[list[str]]) -> Any:
@@ -58,6 +59,7 @@ def _table(title: str, headers: list[str], cells: list[list[str]]) -> Any:
 
 
 def _render(definition: Any, summary: dict[str, Any], report: Any) -> None:
+    from hoflon_cli.report.result_robustness import result_cells
     from hoflon_cli.report.tables import comparison_cells, paper_cells
 
     spec = definition.spec
@@ -69,6 +71,11 @@ def _render(definition: Any, summary: dict[str, Any], report: Any) -> None:
     )
     console.print(_table(title, headers, cells))
     console.print(_FOOTNOTE, width=100)
+    if summary.get("result_robustness"):
+        section = summary["result_robustness"]
+        headers, cells = result_cells(section)
+        console.print(_table("robustness of the result: reward per episode", headers, cells))
+        console.print(section["caption"], width=100)
     if summary["paper"]["rows"]:
         headers, cells = paper_cells(spec, summary["paper"]["rows"])
         console.print(_table("the paper's Table 10", headers, cells))

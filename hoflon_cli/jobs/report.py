@@ -25,6 +25,7 @@ import pandas as pd
 
 from hoflon_cli.errors import ArtifactError, HoflonError, StoreError
 from hoflon_cli.jobs.data import dataset_transitions, transition_runs
+from hoflon_cli.jobs.scaling import load_scaling, newest_scaling
 from hoflon_cli.jobs.store import Commit
 from hoflon_cli.plants.base import PlantSpec
 from hoflon_cli.plants.definition import PlantDefinition
@@ -233,6 +234,7 @@ def gather_inputs(
         selection="explicit" if rollout_refs else "newest per strategy",
         warnings=tuple(warnings),
         stress=_select_stress(store, spec) if plant.is_default_transition else (),
+        scaling=newest_scaling(store, plant) if plant.is_default_transition else None,
     )
 
 
@@ -361,13 +363,17 @@ def report(
     written: dict[str, Any] = {}
 
     stress = load_stress(inputs.stress)
+    scaling = (inputs.scaling, load_scaling(inputs.scaling)) if inputs.scaling else None
 
     def fill(writer: Any) -> None:
         summary = write_report(
-            writer.path, inputs, historical, rollouts, _model_figures(inputs), stress
+            writer.path, inputs, historical, rollouts, _model_figures(inputs), stress, scaling
         )
         writer.metrics.update(report_metrics(summary))
-        writer.extra.update({"figures": [f["file"] for f in summary["figures"]]})
+        figures = [f["file"] for f in summary["figures"]]
+        if summary["scaling"]:  # drawn in its own section, not among the figures at the end
+            figures.append(summary["scaling"]["figure"]["file"])
+        writer.extra.update({"figures": figures})
         written["summary"] = summary
 
     parents = [artifact.id for artifact in inputs.artifacts]

@@ -2,7 +2,7 @@
 
 from hoflon_cli.plants.base import EpisodeBatch, Plant, PlantSpec, Signal, StepResult
 from hoflon_cli.plants.check import check_plant
-from hoflon_cli.plants.definition import PIBehaviour, PlantDefinition
+from hoflon_cli.plants.definition import FailureRule, PIBehaviour, PlantDefinition
 from hoflon_cli.plants.loops import LoopFeatures, LoopRule, bound_hold_mask
 from hoflon_cli.plants.paper import PAPER, PAPER_SPEC, PaperMachine, PaperParams
 from hoflon_cli.plants.poly import POLY, POLY_SPEC, PolyCSTR, PolyParams
@@ -11,6 +11,7 @@ from hoflon_cli.plants.reward import ProgressProximityReward
 
 __all__ = [
     "EpisodeBatch",
+    "FailureRule",
     "LoopFeatures",
     "LoopRule",
     "PAPER",

@@ -29,7 +29,14 @@ from hoflon_cli.plants.reward import ProgressProximityReward
 if TYPE_CHECKING:  # pragma: no cover
     from hoflon_cli.plants.grades import GradeTable, Transition
 
-__all__ = ["PIBehaviour", "ReferenceTable", "AuthorsLayout", "LinearStateSpace", "PlantDefinition"]
+__all__ = [
+    "PIBehaviour",
+    "ReferenceTable",
+    "FailureRule",
+    "AuthorsLayout",
+    "LinearStateSpace",
+    "PlantDefinition",
+]
 
 
 @dataclass(frozen=True)
@@ -74,6 +81,34 @@ class ReferenceTable:
     """Per strategy, per metric column; None where the paper's figure is not quoted."""
     note: str | None = None
     """Why some figures are not quoted, shown under the table."""
+
+
+@dataclass(frozen=True)
+class FailureRule:
+    """When an episode of the plant counts as failed (the report's "robustness of the result").
+
+    An episode fails when its cumulative reward is below the threshold — a reward equal to the
+    threshold does not fail — or is not finite. The threshold is either a fixed reward
+    (``below``) or the median reward of another strategy's rollout in the same report, which
+    ran the same evaluation episodes (``below_median_of``); a rule gives exactly one of them.
+
+    Raises:
+        PlantError: Both or neither of ``below`` and ``below_median_of`` are given.
+    """
+
+    below: float | None = None
+    """Fixed threshold on an episode's cumulative reward."""
+    below_median_of: str | None = None
+    """Strategy whose rollout's median cumulative reward is the threshold (e.g. ``"pi"``)."""
+    source: str = ""
+    """Where the threshold comes from, quoted in the report (e.g. ``"the authors' threshold"``)."""
+
+    def __post_init__(self) -> None:
+        if (self.below is None) == (self.below_median_of is None):
+            raise PlantError(
+                "a failure rule gives either a fixed threshold (below) or the strategy whose "
+                "median reward is the threshold (below_median_of), not both or neither"
+            )
 
 
 @dataclass(frozen=True)
@@ -139,6 +174,9 @@ class PlantDefinition:
     parameters); None: no oracle for this plant."""
     reference: ReferenceTable | None = None
     """The paper's reported numbers (report's "the paper's table")."""
+    failure: FailureRule | None = None
+    """When an episode counts as failed (report's "robustness of the result"); None: the
+    report counts no failed episodes for this plant."""
     authors_layout: AuthorsLayout | None = None
     """The authors' CSV layout of this plant (``import-data``)."""
     aliases: tuple[str, ...] = ()

@@ -62,6 +62,7 @@ import numpy as np
 from hoflon_cli.plants.base import Plant, PlantSpec, SafetyLimits, Signal, params_from_dict
 from hoflon_cli.plants.definition import (
     AuthorsLayout,
+    FailureRule,
     LinearStateSpace,
     PIBehaviour,
     PlantDefinition,
@@ -524,6 +525,10 @@ PAPER = PlantDefinition(
     config_tables=_config_tables,
     oracle_model=_linear_model,
     reference=_PAPER_REFERENCE,
+    failure=FailureRule(
+        below_median_of="pi",
+        source="no fixed threshold: the paper quotes no reward for this plant, docs/method.md §7",
+    ),
     authors_layout=AuthorsLayout(
         name="authors-paper",
         columns=("run", "step", "Y1", "Y2", "Y3", "U1", "U2", "U3", "U4", "e1", "e2", "e3",

@@ -73,6 +73,7 @@ from hoflon_cli.errors import PlantError
 from hoflon_cli.plants.base import Plant, PlantSpec, SafetyLimits, Signal, params_from_dict
 from hoflon_cli.plants.definition import (
     AuthorsLayout,
+    FailureRule,
     PIBehaviour,
     PlantDefinition,
     ReferenceTable,
@@ -721,6 +722,7 @@ POLY = PlantDefinition(
                        "cumulative_reward": (13044.0, 139.0)},
         },
     ),
+    failure=FailureRule(below=6000.0, source="the authors' threshold"),
     authors_layout=AuthorsLayout(
         name="authors-poly",
         columns=("run_id", "time_min", "A", "I", "R", "P", "T", "err_P", "err_T",

@@ -20,6 +20,7 @@ from hoflon_cli.evaluate.metrics import REWARD, episode_metrics
 from hoflon_cli.report import figures as fig
 from hoflon_cli.report.document import render_html, render_markdown
 from hoflon_cli.report.robustness import robustness_summary, write_robustness_figure
+from hoflon_cli.report.scaling import scaling_section
 from hoflon_cli.report.summary import (
     MODEL_FIGURES,
     REPORT_HTML,
@@ -158,6 +159,7 @@ def write_report(
     rollouts: Sequence[RolloutData],
     model_figures: dict[str, tuple[str, Path]] | None = None,
     stress: Sequence[tuple[Any, dict[str, Any], pd.DataFrame]] = (),
+    scaling: tuple[Any, dict[str, Any]] | None = None,
 ) -> dict[str, Any]:
     """Write ``summary.json``, ``report.md``, ``report.html`` and the figures into ``directory``.
 
@@ -168,6 +170,8 @@ def write_report(
         rollouts: The rollouts' episodes, in display order.
         model_figures: Diagnostic figures of the models to copy (see :func:`make_figures`).
         stress: (artifact, summary, episodes) of each stress level (the robustness section).
+        scaling: (artifact, its ``scaling.json``) of the newest scaling artifact (the section
+            "How much data is enough"), or None.
 
     Returns:
         The summary (the content of ``summary.json``).
@@ -183,6 +187,7 @@ def write_report(
     figure = write_robustness_figure(directory, frames, STRATEGY_LABELS, fig.STRATEGY_COLORS)
     if figure is not None:
         summary["figures"].append(figure)
+    summary["scaling"] = scaling_section(directory, scaling)
     (directory / SUMMARY_JSON).write_text(
         json.dumps(summary, indent=2, allow_nan=False) + "\n", encoding="utf-8"
     )
@@ -192,7 +197,8 @@ def write_report(
 
 
 def report_metrics(summary: dict[str, Any]) -> dict[str, Any]:
-    """The report artifact's manifest metrics: rewards, ratios and fractions of the oracle."""
+    """The report artifact's manifest metrics: rewards, ratios, fractions of the oracle, the
+    median and lowest episode's reward, and the failed episodes (when the plant has a rule)."""
     table = summary["table"]
     metrics: dict[str, Any] = {
         "best_historical_reward": summary["best_historical"]["metrics"][REWARD],
@@ -205,4 +211,10 @@ def report_metrics(summary: dict[str, Any]) -> dict[str, Any]:
     }
     if summary["oracle_reward_mean"] is not None:
         metrics["fraction_of_oracle"] = {row["key"]: row.get("fraction_of_oracle") for row in table}
+    spread = summary["result_robustness"]
+    rows = spread["rows"]
+    metrics["reward_median"] = {row["key"]: row["median"] for row in rows}
+    metrics["reward_lowest"] = {row["key"]: (row["lowest"] or {}).get(REWARD) for row in rows}
+    if (spread["threshold"] or {}).get("value") is not None:
+        metrics["failed_episodes"] = {row["key"]: row["n_failed"] for row in rows}
     return metrics

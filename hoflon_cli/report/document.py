@@ -12,7 +12,9 @@ import html
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from hoflon_cli.report.result_robustness import result_cells
 from hoflon_cli.report.robustness import robustness_blocks
+from hoflon_cli.report.scaling import scaling_blocks
 from hoflon_cli.report.summary import DIAGNOSTIC_LABELS
 from hoflon_cli.report.tables import (
     STRATEGY_LABELS,
@@ -89,6 +91,12 @@ def report_document(summary: dict[str, Any], spec: PlantSpec) -> tuple[str, list
                 f"({summary['oracle_reward_mean']:.1f}).",
             )
         )
+    section = summary.get("result_robustness")
+    if section:  # a summary written before the table existed has none
+        blocks.append(("h", 2, "Robustness of the result (cumulative reward per episode)"))
+        headers, cells = result_cells(section)
+        blocks.append(("table", headers, cells))
+        blocks.append(("p", section["caption"]))
     if summary["paper"]["rows"]:
         blocks.append(("h", 2, "The paper's Table 10"))
         headers, cells = paper_cells(spec, summary["paper"]["rows"])
@@ -96,6 +104,7 @@ def report_document(summary: dict[str, Any], spec: PlantSpec) -> tuple[str, list
         if summary["paper"]["note"]:
             blocks.append(("note", summary["paper"]["note"]))
     blocks += robustness_blocks(summary.get("robustness") or [], STRATEGY_LABELS)
+    blocks += scaling_blocks(summary.get("scaling"))
     if summary["figures"]:
         blocks.append(("h", 2, "Figures"))
         for figure in summary["figures"]:

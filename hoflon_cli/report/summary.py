@@ -5,8 +5,9 @@ reads their files; this module turns them into the report's JSON document:
 
 1. :func:`rollout_data` checks a rollout's ``episodes.parquet`` against its ``steps.parquet``
    (recomputing what the first lacks);
-2. :func:`build_summary` computes the comparison rows, the paper's rows, training diagnostics
-   and provenance.
+2. :func:`build_summary` computes the comparison rows, the robustness of the result (spread and
+   failed episodes, :mod:`hoflon_cli.report.result_robustness`), the paper's rows, training
+   diagnostics and provenance.
 
 Artifacts arrive as store objects but are only read through their manifest's fields
 (:class:`ArtifactLike`): this package neither resolves nor writes artifacts.
@@ -30,6 +31,7 @@ from hoflon_cli.errors import ArtifactError
 from hoflon_cli.evaluate.metrics import REWARD, episode_metrics, metric_columns, metric_label
 from hoflon_cli.jsonable import to_jsonable
 from hoflon_cli.report.figures import difference_to_physical
+from hoflon_cli.report.result_robustness import StrategyEpisodes, result_robustness
 from hoflon_cli.report.tables import (
     STRATEGY_LABELS,
     STRATEGY_ORDER,
@@ -148,6 +150,8 @@ class ReportInputs:
     warnings: tuple[str, ...] = ()
     stress: tuple[Artifact, ...] = ()
     """The newest stress artifact of each level (the robustness section), if any."""
+    scaling: Artifact | None = None
+    """The newest scaling artifact (the section "How much data is enough"), if any."""
 
     @property
     def spec(self) -> PlantSpec:
@@ -161,7 +165,7 @@ class ReportInputs:
         for kind in MODEL_KINDS:
             for artifact in self.models.get(kind, ()):
                 out.setdefault(artifact.id, artifact)
-        for artifact in self.stress:
+        for artifact in (*self.stress, *([self.scaling] if self.scaling else [])):
             out.setdefault(artifact.id, artifact)
         for artifact in self.rollouts:
             out.setdefault(artifact.id, artifact)
@@ -367,6 +371,11 @@ def _diagnostics(models: dict[str, tuple[Artifact, ...]]) -> dict[str, list[dict
     return out
 
 
+def _evaluation_seed(artifact: Artifact) -> Any:
+    """The seed a rollout's evaluation episodes were drawn with."""
+    return artifact.extra.get("evaluation_seed", artifact.config.get("seed", artifact.seed))
+
+
 def _control(rollout: RolloutData) -> dict[str, Any]:
     artifact = rollout.artifact
     config, extra = artifact.config, artifact.extra
@@ -377,7 +386,7 @@ def _control(rollout: RolloutData) -> dict[str, Any]:
         "strategy": rollout.strategy,
         "n_episodes": int(len(rollout.per_episode)),
         "n_failed": int((status.astype(str) != "ok").sum()) if status is not None else 0,
-        "evaluation_seed": extra.get("evaluation_seed", config.get("seed", artifact.seed)),
+        "evaluation_seed": _evaluation_seed(artifact),
         "solver": extra.get("solver", config.get("solver")),
         "solve_ms": artifact.metrics.get("solve_ms"),
     }
@@ -397,30 +406,41 @@ def build_summary(
     per_run = episode_metrics(historical, spec)
     best = best_run_row(spec, per_run, source=inputs.dataset.id)
     best_reward = best["metrics"][REWARD]
-    rows = [
-        strategy_row(
-            spec,
-            per_run,
+    # the logged runs and every rollout: one group of episodes each, for both tables
+    groups = [
+        StrategyEpisodes(
             key="historical",
             strategy="historical",
             label=STRATEGY_LABELS["historical"],
             source=inputs.dataset.id,
-            best_reward=best_reward,
+            per_episode=per_run,
         )
     ]
     for rollout in rollouts:
-        rows.append(
-            strategy_row(
-                spec,
-                rollout.per_episode,
+        groups.append(
+            StrategyEpisodes(
                 key=rollout.artifact.id,
                 strategy=rollout.strategy,
                 label=rollout.label,
                 source=rollout.artifact.id,
-                best_reward=best_reward,
+                per_episode=rollout.per_episode,
+                evaluation_seed=_evaluation_seed(rollout.artifact),
             )
         )
+    rows = [
+        strategy_row(
+            spec,
+            group.per_episode,
+            key=group.key,
+            strategy=group.strategy,
+            label=group.label,
+            source=group.source,
+            best_reward=best_reward,
+        )
+        for group in groups
+    ]
     oracle_mean = add_oracle_fractions(rows, best)
+    spread = result_robustness(inputs.plant.failure, groups, spec)
     libraries: dict[str, set[str]] = {}
     for artifact in inputs.artifacts:
         for name, version in (artifact.extra.get("libraries") or {}).items():
@@ -430,6 +450,7 @@ def build_summary(
     warnings = list(inputs.warnings)
     for rollout in rollouts:
         warnings += rollout.warnings
+    warnings += spread["warnings"]
     summary = {
         "schema_version": SUMMARY_SCHEMA_VERSION,
         "plant": {"id": spec.id, "short": spec.short, "title": spec.title, "version": spec.version},
@@ -449,6 +470,7 @@ def build_summary(
         "table": rows,
         "best_historical": best,
         "oracle_reward_mean": oracle_mean,
+        "result_robustness": spread,
         "paper": {
             "rows": paper_rows(reference),
             "note": reference.note if reference is not None else None,

@@ -62,7 +62,8 @@ __all__ = [
 MANIFEST_SCHEMA_VERSION = 1
 MANIFEST_FILE = "manifest.json"
 KINDS = (
-    "dataset", "critic", "aae", "iql", "rollout", "report", "shadow", "session", "stress", "tuning"
+    "dataset", "critic", "aae", "iql", "rollout", "report", "shadow", "session", "stress", "tuning",
+    "scaling",
 )  # fmt: skip
 PLANT_ID_PATTERN = re.compile(r"^[a-z0-9][a-z0-9-]{0,63}$")
 HASH_CHUNK_BYTES = 1 << 20

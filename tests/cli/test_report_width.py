@@ -7,6 +7,7 @@ from rich.console import Console
 from hoflon_cli.cli import report_cmd
 from hoflon_cli.evaluate.metrics import MOVES, REWARD
 from hoflon_cli.plants import PAPER, POLY
+from hoflon_cli.report.result_robustness import result_cells
 from hoflon_cli.report.tables import FRACTION_OF_ORACLE, STRATEGY_LABELS, comparison_cells
 
 
@@ -46,3 +47,18 @@ def test_the_comparison_table_fits_100_columns() -> None:
         assert "…" not in text, text
         assert max(len(line.rstrip()) for line in text.splitlines()) <= 100, text
         assert "Oracle*" in text and "Best hist. (run 23)" in text
+
+
+def test_the_robustness_of_the_result_fits_100_columns() -> None:
+    strategies = ("historical", "iql", "hoflon", "pi", "oracle", "oracle-unconstrained")
+    lowest = {"run_id": 100, REWARD: -13383.7}
+    row = {"n_episodes": 100, "n_non_finite": 100, "mean": -13383.7, "median": -13383.7}
+    row.update(lowest=lowest, highest=lowest, failed="100 / 100")
+    rows = [{"label": STRATEGY_LABELS[strategy], **row} for strategy in strategies]
+    headers, cells = result_cells({"threshold": {"value": 6000.0}, "rows": rows})
+    console = Console(width=100, record=True)
+    console.print(report_cmd._table("robustness of the result: reward per episode", headers, cells))
+    text = console.export_text()
+    assert "…" not in text, text
+    assert max(len(line.rstrip()) for line in text.splitlines()) <= 100, text
+    assert "Oracle*, no limits" in text and "100 / 100" in text
