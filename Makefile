@@ -81,7 +81,7 @@ stress: setup  ## after `make reproduce`: every strategy on drifted, faulty plan
 	$(HOFLON) --store $(STORE) report --plant paper
 	$(HOFLON) --store $(STORE) report --plant poly
 
-bench: setup  ## run every benchmark in benchmarks/ (each prints JSON)
+bench: setup  ## run every benchmark in benchmarks/ (each prints JSON; the data-scaling sweep alone takes ≈ 35 min)
 	@set -e; for b in benchmarks/bench_*.py; do echo "== $$b" >&2; $(PY) $$b; done
 
 robustness: setup  ## every command against every bad input, through the console script (≈ 6 min)

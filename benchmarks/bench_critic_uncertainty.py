@@ -9,8 +9,12 @@ baseline, in the same run), then the uncertain one at every ``--kappa``. For eac
 median, lowest and highest episode reward; the mean reward of the start-up (steps 0–9), the
 approach (10–49) and the steady state (50 on); the peak of every observation the plant caps
 (poly: the reactor temperature) and the episodes crossing a safety limit; the median solve
-time per step and the wall time; and the critic's own hold-out R², 95 % interval coverage on
-the held-out runs and mean spread (from its artifact's metrics).
+time per step and the wall time; the critic's error on the states the controller visited (its
+logged Q̂ against the discounted return the episode then collected, RMSE and bias per range of
+steps) beside its own hold-out R² and RMSE on logged runs, 95 % interval coverage and mean
+spread (from its artifact's metrics). Without ``--store`` the models are made here first, in a
+temporary store (8 runs, the ``small`` profile, a 3-member ensemble; 2 episodes of 20 steps):
+``make bench`` runs it that way, for the loop's cost.
 
 Usage::
 
@@ -54,7 +58,7 @@ PHASES = ((0, 10), (10, 50), (50, None))
 """Step ranges the reward is summed over (the start-up, the approach, the steady state)."""
 
 
-def _phases(rollout: Any) -> dict[str, float]:
+def _phases(rollout: Any) -> dict[str, float | None]:
     """Mean over the finished episodes of the reward summed over each range of steps."""
     frame = rollout.frame
     ok = rollout.episodes.loc[rollout.episodes["status"] == "ok", "run_id"]
@@ -65,7 +69,38 @@ def _phases(rollout: Any) -> dict[str, float]:
         if stop is not None:
             inside &= frame["step"] < stop
         per_run = frame[inside].groupby("run_id")["reward"].sum()
-        out[f"steps {start}-{'end' if stop is None else stop - 1}"] = float(per_run.mean())
+        name = f"steps {start}-{'end' if stop is None else stop - 1}"
+        out[name] = float(per_run.mean()) if len(per_run) else None  # None: episodes too short
+    return out
+
+
+def _critic_error(rollout: Any, gamma: float) -> dict[str, Any]:
+    """The critic's error on the states the controller visited, per range of steps.
+
+    Q̂ as logged at each step (the critic's value of the chosen action) against the discounted
+    return the episode then actually collected from that step (the critic's own target,
+    truncated at the episode's end): RMSE and bias (mean of Q̂ − G; > 0: optimistic).
+    """
+    from hoflon_cli.learn.returns import discounted_returns
+
+    frame = rollout.frame
+    ok = rollout.episodes.loc[rollout.episodes["status"] == "ok", "run_id"]
+    frame = frame[frame["run_id"].isin(ok)]
+    returns = discounted_returns(frame["reward"].to_numpy(), frame["run_id"].to_numpy(), gamma)
+    error = frame["q_hat"].to_numpy(np.float64) - returns
+    out = {}
+    for start, stop in PHASES:
+        inside = (frame["step"] >= start).to_numpy().copy()
+        if stop is not None:
+            inside &= (frame["step"] < stop).to_numpy()
+        name = f"steps {start}-{'end' if stop is None else stop - 1}"
+        if not inside.any():  # episodes shorter than the range
+            out[name] = None
+            continue
+        out[name] = {
+            "rmse": float(np.sqrt(np.mean(error[inside] ** 2))),
+            "bias": float(np.mean(error[inside])),
+        }
     return out
 
 
@@ -85,6 +120,31 @@ def _peaks(plant: Any, rollout: Any) -> dict[str, Any]:
     return out
 
 
+def _small_store(plant: Any, args: argparse.Namespace) -> Any:
+    """A temporary store: 8 runs, the ``small`` profile's single critic (v1), a 3-member
+    ensemble of it (v2) and AAE; ``args`` then names them and runs short episodes."""
+    import atexit
+    import shutil
+    import tempfile
+
+    from hoflon_cli.jobs.data import generate
+    from hoflon_cli.jobs.store import open_store
+    from hoflon_cli.jobs.train import train
+
+    root = Path(tempfile.mkdtemp(prefix="hoflon-bench-"))
+    atexit.register(shutil.rmtree, root, ignore_errors=True)
+    store = open_store(root / "store")
+    generate(store, plant, runs=8, seed=0)
+    members = root / "members.toml"
+    members.write_text("[critic]\nmembers = 3\n", encoding="utf-8")
+    train(store, plant, "critic", profile="small", seed=0)
+    train(store, plant, "critic", profile="small", seed=0, config_path=members)
+    train(store, plant, "aae", profile="small", seed=0)
+    args.single, args.uncertain = "v1", "v2"
+    args.steps = args.steps or 20
+    return store
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     from hoflon_cli.config import load_config
     from hoflon_cli.control.config import ControlConfig
@@ -94,8 +154,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     from hoflon_cli.jobs.store import open_store
     from hoflon_cli.plants.registry import get_plant
 
-    store = open_store(Path(args.store))
     plant = get_plant(args.plant)
+    if args.store is None:  # a throw-away store with small models: the loop's cost, not its result
+        store = _small_store(plant, args)
+    else:
+        store = open_store(Path(args.store))
     base = load_config(ControlConfig, plant, "control", path=args.config)
     cases: list[tuple[str, str, float]] = [("single", args.single, 0.0)]
     cases += [(f"uncertain kappa={k:g}", args.uncertain, k) for k in args.kappa]
@@ -118,6 +181,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             jobs=args.jobs,
             purpose=args.purpose,
             safety=True,
+            n_steps=args.steps,
         )
         wall = time.perf_counter() - started
         entry = {
@@ -126,6 +190,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "kappa": kappa,
             "reward": _reward_stats(rollout),
             "reward_by_phase": _phases(rollout),
+            "critic_error_visited": _critic_error(rollout, critic.config.gamma),
             "peaks": _peaks(plant, rollout),
             "solve_ms_median": float(np.median(rollout.frame["solve_ms"].to_numpy())),
             "wall_seconds": wall,
@@ -139,6 +204,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             for k in (
                 "members",
                 "r2_holdout_runs",
+                "rmse_holdout_runs",
                 "r2_holdout_runs_member0",
                 "coverage95_holdout_runs",
                 "coverage95_latent_holdout_runs",
@@ -168,24 +234,33 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--store", required=True, help="store with the dataset, AAE and critics")
+    parser.add_argument(
+        "--store",
+        default=None,
+        help="store with the dataset, AAE and critics (default: small models made here)",
+    )
     parser.add_argument("--plant", default="poly")
-    parser.add_argument("--single", required=True, help="the single critic (vN, tag or id)")
+    parser.add_argument("--single", default="v1", help="the single critic (vN, tag or id)")
     parser.add_argument(
         "--uncertain",
         "--ensemble",
-        required=True,
+        default="v2",
         help="the critic with a spread: an ensemble or a sparse GP (vN, tag or id)",
     )
     parser.add_argument("--aae", default=None, help="the AAE (default: newest on the dataset)")
     parser.add_argument("--kappa", type=float, nargs="+", default=[0.0, 1.0, 3.0])
-    parser.add_argument("--episodes", type=int, default=20)
+    parser.add_argument("--episodes", type=int, default=None, help="default 20 (2 without --store)")
+    parser.add_argument(
+        "--steps", type=int, default=None, help="episode length (default: the plant's)"
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--purpose", choices=["validation", "evaluation"], default="validation")
     parser.add_argument("--config", type=Path, default=None, help="a TOML with [control] tables")
     args = parser.parse_args(argv)
-    print(json.dumps(run(args), indent=2))
+    if args.episodes is None:
+        args.episodes = 20 if args.store else 2
+    print(json.dumps(run(args), indent=2, allow_nan=False))
 
 
 if __name__ == "__main__":
