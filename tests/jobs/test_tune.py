@@ -184,8 +184,8 @@ def test_the_chosen_settings_round_trip_through_control(
 @pytest.mark.parametrize(
     ("table", "message"),
     [
-        ("[control.kappa]\ntype = 'float'\nlow = 0.1\nhigh = 2.0\n",
-         "unknown parameter 'control.kappa' in space.toml: ControlConfig has no setting 'kappa'"),
+        ("[control.kappa_lcb]\ntype = 'float'\nlow = 0.1\nhigh = 2.0\n",
+         "unknown parameter 'control.kappa_lcb' in space.toml: ControlConfig has no setting 'kappa_lcb'"),
         ("[control.critic]\ntype = 'categorical'\nchoices = ['xgb', 'ensemble']\n",
          "unknown parameter 'control.critic'"),
         ("[control.batched.rounds]\ntype = 'int'\nlow = 1\nhigh = 2\n",
@@ -306,3 +306,15 @@ def test_the_dask_backend_gives_the_same_study(store: Path, space: Path) -> None
     dask = _tune(store, space=space, trials=2, jobs=2, backend="dask")
     assert _payload(local, "trials.parquet") == _payload(dask, "trials.parquet")
     assert dask.artifact.extra["backend"] == "dask"
+
+
+def test_kappa_is_a_setting_a_space_may_search(tmp_path) -> None:
+    from hoflon_cli.jobs.control import control_settings
+    from hoflon_cli.jobs.tune_space import apply_settings, load_space
+
+    path = tmp_path / "space.toml"
+    path.write_text("[control.kappa]\ntype = 'float'\nlow = 0.0\nhigh = 2.0\n")
+    base = control_settings(POLY, "hoflon")
+    space = load_space(str(path), POLY, base)
+    assert [p.name for p in space.parameters] == ["control.kappa"]
+    assert apply_settings(base, {"control.kappa": 1.5}).kappa == 1.5
