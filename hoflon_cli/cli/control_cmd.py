@@ -121,5 +121,24 @@ def _render_footer(result: Any) -> None:
             f"[yellow]{metrics['n_not_ok']} episode(s) did not finish cleanly; "
             "see episodes.parquet[/]"
         )
+    spread = _critic_spread(result)
+    if spread:
+        console.print(spread)
     console.print(f"rollout {result.artifact.id} ({', '.join(result.models.ids().values())})")
     err_console.print(f"stored in {result.artifact.path}")
+
+
+def _critic_spread(result: Any) -> str | None:
+    """What HOFLON's critic term was when its critic has a spread (an ensemble, a sparse GP)."""
+    critic = result.models.critic
+    if critic is None or "control" not in result.artifact.config:
+        return None
+    metrics = critic.metrics
+    if metrics.get("model") == "sparse-gp":
+        kind = f"a sparse GP ({metrics.get('inducing')} inducing inputs)"
+    elif metrics.get("members", 1) > 1:
+        kind = f"an ensemble of {metrics['members']}"
+    else:
+        return None
+    kappa = result.artifact.config["control"].get("kappa", 0.0)
+    return f"critic: {kind}, scored mean − κ·spread with κ = {kappa:g}"

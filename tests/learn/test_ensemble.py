@@ -141,8 +141,9 @@ def test_the_cli_trains_an_ensemble_and_controls_with_it(
     assert (newest / "member_1.ubj").is_file()
     control_toml = tmp_path / "control.toml"
     control_toml.write_text("[control]\nkappa = 0.5\n")
-    cli(store, "control", "--plant", "poly", "--profile", "small", "--episodes", "1",
-        "--steps", "5", "--config", str(control_toml))  # fmt: skip
+    result = cli(store, "control", "--plant", "poly", "--profile", "small", "--episodes", "1",
+                 "--steps", "5", "--config", str(control_toml))  # fmt: skip
+    assert "critic: an ensemble of 2, scored mean − κ·spread with κ = 0.5" in result.output
     rollouts = sorted((store / "polymerization-cstr" / "rollout").iterdir())
     manifest = json.loads((rollouts[-1] / "manifest.json").read_text())
     assert any(p.endswith(f"critic/v{int(newest.name[1:])}") for p in manifest["parents"])
