@@ -76,6 +76,8 @@ def _render(definition: Any, summary: dict[str, Any], report: Any) -> None:
         headers, cells = result_cells(section)
         console.print(_table("robustness of the result: reward per episode", headers, cells))
         console.print(section["caption"], width=100)
+    if summary.get("scaling"):  # "how much data is enough": the reward columns only
+        _render_scaling(summary["scaling"])
     if summary["paper"]["rows"]:
         headers, cells = paper_cells(spec, summary["paper"]["rows"])
         console.print(_table("the paper's Table 10", headers, cells))
@@ -84,6 +86,29 @@ def _render(definition: Any, summary: dict[str, Any], report: Any) -> None:
     for warning in summary["warnings"]:
         err_console.print(f"[yellow]warning:[/] {warning}")
     console.print(f"report {report.artifact.id}: {report.html_path}")
+
+
+_SCALING_COLUMNS = (
+    "logged runs", "HOFLON median", "HOFLON lowest", "IQL median", "best logged",
+    "critic R² (held out)",
+)  # fmt: skip
+
+
+def _render_scaling(section: dict[str, Any]) -> None:
+    """The scaling section's table, narrowed to 100 columns (all of it in the report files)."""
+    from hoflon_cli.report.scaling import scaling_blocks
+
+    for block in scaling_blocks(section):
+        if block[0] == "table":
+            headers, cells = block[1], block[2]
+            keep = [headers.index(h) for h in _SCALING_COLUMNS if h in headers]
+            console.print(
+                _table(
+                    f"how much data is enough ({section['artifact']})",
+                    [headers[i] for i in keep],
+                    [[row[i] for i in keep] for row in cells],
+                )
+            )
 
 
 def report(

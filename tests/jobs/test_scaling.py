@@ -140,3 +140,16 @@ def test_the_command_records_into_another_store_and_deletes_its_own(tmp_path, ca
     assert artifact.parents == []  # the sweep's artifacts were in the deleted store
     assert len(artifact.extra["sweep_artifacts"]) == 6
     assert load_scaling(artifact)["points"][0]["n_runs"] == 3
+
+
+def test_the_terminal_report_shows_the_scaling_table(swept, cli) -> None:
+    root, results, made = swept
+    store = open_store(root)
+    if newest_scaling(store, POLY) is None:
+        record_scaling(scaling_commit(store, POLY), POLY, results, parents=made)
+    output = cli(root, "report", "--plant", "poly").output
+    assert "how much data is enough" in output
+    table = output[output.index("how much data is enough") :]
+    assert "HOFLON median" in table and "critic R²" in table
+    for n_runs in RUNS:
+        assert any(line.split()[:1] == [str(n_runs)] for line in table.splitlines())
