@@ -79,7 +79,8 @@ def _critic_error(rollout: Any, gamma: float) -> dict[str, Any]:
 
     Q̂ as logged at each step (the critic's value of the chosen action) against the discounted
     return the episode then actually collected from that step (the critic's own target,
-    truncated at the episode's end): RMSE and bias (mean of Q̂ − G; > 0: optimistic).
+    truncated at the episode's end): RMSE and bias (mean of Q̂ − G; > 0: optimistic). With
+    κ > 0 the logged Q̂ is the controller's critic term μ − κσ, so its bias includes −κσ.
     """
     from hoflon_cli.learn.returns import discounted_returns
 

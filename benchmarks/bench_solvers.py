@@ -47,14 +47,15 @@ def _models(plant: str, models: Path | None, small: bool, n_runs: int) -> tuple[
     from hoflon_cli.config import load_config
     from hoflon_cli.data.generate import generate_dataset
     from hoflon_cli.learn.aae import AAEConfig, AdversarialAutoencoder, train_aae
-    from hoflon_cli.learn.critic import CriticConfig, QCritic, train_critic
+    from hoflon_cli.learn.critic import CriticConfig, train_critic
+    from hoflon_cli.learn.critics import load_critic
     from hoflon_cli.plants import get_plant
 
     definition = get_plant(plant)
     spec = definition.spec
     if models is not None:
         frame = pd.read_parquet(models / "data.parquet")
-        critic = QCritic.load(models / "critic", plant=spec)
+        critic = load_critic(models / "critic", plant=spec)  # any kind: ensemble, sparse GP
         aae = AdversarialAutoencoder.load(models / "aae", plant=spec)
         return frame, critic, aae, f"loaded from {models}"
     frame = generate_dataset(definition, n_runs, seed=0).frame

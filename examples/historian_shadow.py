@@ -89,13 +89,13 @@ def closed_loop_check(
     from hoflon_cli.data.rollout import run_episodes
     from hoflon_cli.jobs.plants import resolve_plant
     from hoflon_cli.learn.aae import AdversarialAutoencoder
-    from hoflon_cli.learn.critic import QCritic
+    from hoflon_cli.learn.critics import load_critic
     from hoflon_cli.store import ArtifactStore
 
     # the imported plant as the store knows it: its description's signals and loop rule
     plant = resolve_plant("r101-reactor", store)
     artifacts = ArtifactStore(store, create=False)
-    critic = QCritic.load(artifacts.latest("critic", plant.id).path, plant=plant.id)
+    critic = load_critic(artifacts.latest("critic", plant.id).path, plant=plant.id)
     aae = AdversarialAutoencoder.load(artifacts.latest("aae", plant.id).path, plant=plant.id)
     control = load_config(ControlConfig, plant, "control", profile=profile)
     # the behaviour PI's draws are the CSTR's: the plant is secretly the simulator

@@ -204,7 +204,7 @@ class SparseGPCritic:
             path = Path(directory) / f"gp_{name}.npy"
             try:
                 setattr(model, f"{name}_", np.load(path, allow_pickle=False))
-            except (OSError, ValueError) as err:
+            except (OSError, ValueError, EOFError) as err:  # EOFError: a truncated file
                 raise ArtifactError(f"cannot load '{path}': {err}") from None
         try:
             gp = meta["gp"]
