@@ -58,19 +58,29 @@ PHASES = ((0, 10), (10, 50), (50, None))
 """Step ranges the reward is summed over (the start-up, the approach, the steady state)."""
 
 
-def _phases(rollout: Any) -> dict[str, float | None]:
-    """Mean over the finished episodes of the reward summed over each range of steps."""
+def _finished_by_phase(rollout: Any) -> tuple[Any, list[tuple[str, np.ndarray]]]:
+    """The finished episodes' steps, and per range of steps its name and row mask (the ranges
+    the episodes reach)."""
     frame = rollout.frame
     ok = rollout.episodes.loc[rollout.episodes["status"] == "ok", "run_id"]
     frame = frame[frame["run_id"].isin(ok)]
-    out = {}
+    step = frame["step"].to_numpy()
+    phases = []
     for start, stop in PHASES:
-        inside = frame["step"] >= start
-        if stop is not None:
-            inside &= frame["step"] < stop
-        per_run = frame[inside].groupby("run_id")["reward"].sum()
+        inside = (step >= start) & (step < (np.inf if stop is None else stop))
         name = f"steps {start}-{'end' if stop is None else stop - 1}"
-        out[name] = float(per_run.mean()) if len(per_run) else None  # None: episodes too short
+        phases.append((name, inside))
+    return frame, phases
+
+
+def _phases(rollout: Any) -> dict[str, float | None]:
+    """Mean over the finished episodes of the reward summed over each range of steps (None
+    where the episodes are too short to reach it)."""
+    frame, phases = _finished_by_phase(rollout)
+    out = {}
+    for name, inside in phases:
+        per_run = frame[inside].groupby("run_id")["reward"].sum()
+        out[name] = float(per_run.mean()) if len(per_run) else None
     return out
 
 
@@ -84,24 +94,19 @@ def _critic_error(rollout: Any, gamma: float) -> dict[str, Any]:
     """
     from hoflon_cli.learn.returns import discounted_returns
 
-    frame = rollout.frame
-    ok = rollout.episodes.loc[rollout.episodes["status"] == "ok", "run_id"]
-    frame = frame[frame["run_id"].isin(ok)]
+    frame, phases = _finished_by_phase(rollout)
     returns = discounted_returns(frame["reward"].to_numpy(), frame["run_id"].to_numpy(), gamma)
     error = frame["q_hat"].to_numpy(np.float64) - returns
-    out = {}
-    for start, stop in PHASES:
-        inside = (frame["step"] >= start).to_numpy().copy()
-        if stop is not None:
-            inside &= (frame["step"] < stop).to_numpy()
-        name = f"steps {start}-{'end' if stop is None else stop - 1}"
-        if not inside.any():  # episodes shorter than the range
-            out[name] = None
-            continue
-        out[name] = {
-            "rmse": float(np.sqrt(np.mean(error[inside] ** 2))),
-            "bias": float(np.mean(error[inside])),
-        }
+    out: dict[str, Any] = {}
+    for name, inside in phases:
+        out[name] = (
+            {
+                "rmse": float(np.sqrt(np.mean(error[inside] ** 2))),
+                "bias": float(np.mean(error[inside])),
+            }
+            if inside.any()
+            else None  # episodes shorter than the range
+        )
     return out
 
 

@@ -51,6 +51,7 @@ __all__ = [
     "fit_booster_predicting",
     "booster_predict",
     "set_threads",
+    "load_booster",
     "return_stats",
     "check_booster",
     "check_holdout",
@@ -290,6 +291,28 @@ def _train(
     return booster, dtrain
 
 
+def load_booster(path: Path, n_features: int, n_jobs: int) -> xgboost.Booster:
+    """A saved booster with ``n_features`` features, predicting on ``n_jobs`` threads.
+
+    Raises:
+        ArtifactError: An unreadable file, or a booster of another feature count.
+    """
+    import xgboost
+
+    booster = xgboost.Booster()
+    try:
+        booster.load_model(str(path))
+    except xgboost.core.XGBoostError as err:
+        first = str(err).strip().splitlines()[0] if str(err).strip() else "unreadable"
+        raise ArtifactError(f"cannot load '{path}': {first}") from None
+    if booster.num_features() != n_features:
+        raise ArtifactError(
+            f"'{path}' has {booster.num_features()} features, model.json lists {n_features}"
+        )
+    set_threads(booster, n_jobs)
+    return booster
+
+
 def set_threads(booster: xgboost.Booster, n_jobs: int) -> None:
     """Threads a booster predicts with (XGBoost does not store them in the model file)."""
     booster.set_param({"nthread": int(n_jobs) if n_jobs > 0 else 0})
@@ -411,7 +434,6 @@ class QCritic:
         Raises:
             ArtifactError: Missing/corrupt files, another plant, other features.
         """
-        import xgboost
 
         meta = read_model_json(directory, cls.kind)
         check_model_identity(meta, directory, plant=plant, checks={"features": features})
@@ -421,18 +443,11 @@ class QCritic:
             config_from_dict(CriticConfig, meta["config"], f"{directory}/model.json"),
             meta["random_state"],
         )
-        booster = xgboost.Booster()
-        try:
-            booster.load_model(str(Path(directory) / "model.ubj"))
-        except xgboost.core.XGBoostError as err:
-            first = str(err).strip().splitlines()[0] if str(err).strip() else "unreadable"
-            raise ArtifactError(f"cannot load '{directory}/model.ubj': {first}") from None
-        if booster.num_features() != len(model.features):
-            raise ArtifactError(
-                f"'{directory}/model.ubj' has {booster.num_features()} features, "
-                f"model.json lists {len(model.features)}"
-            )
-        set_threads(booster, model.config.n_jobs if n_jobs is None else n_jobs)
+        booster = load_booster(
+            Path(directory) / "model.ubj",
+            len(model.features),
+            model.config.n_jobs if n_jobs is None else n_jobs,
+        )
         model.booster_ = booster
         model.n_features_in_ = len(model.features)
         model.return_stats_ = dict(meta["return_stats"])

@@ -23,7 +23,7 @@ import numpy as np
 import pandas as pd
 
 from hoflon_cli.errors import ArtifactError
-from hoflon_cli.learn.critic import CriticConfig, Progress, QCritic, set_threads, train_critic
+from hoflon_cli.learn.critic import CriticConfig, Progress, QCritic, load_booster, train_critic
 from hoflon_cli.learn.features import (
     as_matrix,
     feature_matrix,
@@ -69,7 +69,7 @@ def bootstrap_rows(run_ids: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     contributes its rows twice.
     """
     run_ids = np.asarray(run_ids)
-    runs, first, counts = np.unique(run_ids, return_index=True, return_counts=True)
+    runs, counts = np.unique(run_ids, return_counts=True)
     order = np.argsort(run_ids, kind="stable")  # rows grouped by run, in their own order
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
     drawn = rng.integers(0, len(runs), size=len(runs))
@@ -155,7 +155,6 @@ class CriticEnsemble:
         Raises:
             ArtifactError: Missing/corrupt files, another plant, other features.
         """
-        import xgboost
 
         first = QCritic.load(directory, plant=plant, features=features, n_jobs=n_jobs)
         entry = read_model_json(directory, cls.kind).get("ensemble") or {}
@@ -166,18 +165,8 @@ class CriticEnsemble:
         members = [first]
         for name, seed in zip(files[1:], seeds[1:], strict=True):
             member = QCritic(first.features, first.plant_id, first.config, int(seed))
-            booster = xgboost.Booster()
-            try:
-                booster.load_model(str(Path(directory) / name))
-            except xgboost.core.XGBoostError as err:
-                first_line = str(err).strip().splitlines()[0] if str(err).strip() else "unreadable"
-                raise ArtifactError(f"cannot load '{directory}/{name}': {first_line}") from None
-            if booster.num_features() != len(first.features):
-                raise ArtifactError(
-                    f"'{directory}/{name}' has {booster.num_features()} features, "
-                    f"model.json lists {len(first.features)}"
-                )
-            set_threads(booster, first.config.n_jobs if n_jobs is None else n_jobs)
+            jobs = first.config.n_jobs if n_jobs is None else n_jobs
+            booster = load_booster(Path(directory) / name, len(first.features), jobs)
             member.booster_ = booster
             member.n_features_in_ = len(first.features)
             member.return_stats_ = first.return_stats_
