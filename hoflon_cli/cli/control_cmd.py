@@ -21,6 +21,19 @@ EPISODES = typer.Option(100, "--episodes", "-n", help="Number of evaluation epis
 EVAL_SEED = typer.Option(
     0, "--seed", help="Evaluation root seed (streams disjoint from any dataset's)."
 )
+TRANSITIONS = typer.Option(
+    None,
+    "--transitions",
+    metavar="all|LIST",
+    help="Every grade change (all) or a list such as A-D,C-F: --episodes episodes of each, "
+    "in one rollout.",
+)
+VALIDATION = typer.Option(
+    False,
+    "--validation",
+    help="Draw the episodes from the validation streams (to choose settings or models; the "
+    "evaluation streams are for the final table).",
+)
 STEPS = typer.Option(None, "--steps", help="Episode length \\[default: the plant's horizon].")
 
 
@@ -43,11 +56,14 @@ def control(
     steps: int = STEPS,
     tag: str = options.TAG,
     transition: str = options.TRANSITION,
+    transitions: str = TRANSITIONS,
+    validation: bool = VALIDATION,
 ) -> None:
     """Run closed-loop evaluation episodes of HOFLON, IQL or the historical PI with frozen artifacts.
 
     Example: hoflon control --plant poly --artifact latest --policy hoflon --episodes 100;
-    on another grade change: hoflon control --plant paper --transition C-F --policy pi
+    on another grade change: hoflon control --plant paper --transition C-F --policy pi;
+    on every grade change: hoflon control --plant paper --transitions all --episodes 20
     """
     from hoflon_cli.jobs.control import control as run
 
@@ -56,11 +72,13 @@ def control(
         open_store(ctx), definition, policy, episodes=episodes, seed=seed, jobs=jobs,
         backend=backend, scheduler=scheduler, artifact=artifact, critic=critic, aae=aae,
         iql=iql, solver=solver, config_path=config, profile=profile, steps=steps, tag=tag,
-        progress=progress, transition=transition,
+        progress=progress, transition=transition, transitions=transitions,
+        validation=validation,
     )  # fmt: skip
     art = result.artifact
     data = {"artifact": art.id, "path": str(art.path), "artifacts": result.models.ids()}
-    emit(ctx, {**data, "metrics": result.metrics}, lambda: _render(definition.spec, result))
+    render = _render_changes if transitions is not None else _render
+    emit(ctx, {**data, "metrics": result.metrics}, lambda: render(definition.spec, result))
 
 
 def _render(spec: Any, result: Any) -> None:
@@ -72,7 +90,8 @@ def _render(spec: Any, result: Any) -> None:
     strategy, episodes, seed = art.config["strategy"], metrics["n_episodes"], art.seed
     change = f" on {art.config['transition']}" if "transition" in art.config else ""
     title = (
-        f"{spec.id}: {strategy}{change}, {episodes} episodes (seed {seed}) vs the historical "
+        f"{spec.id}: {strategy}{change}, {episodes} {_stream(art)} episodes (seed {seed}) vs "
+        "the historical "
         "dataset"
     )
     table = Table(title=title, title_justify="left")
@@ -94,6 +113,44 @@ def _render(spec: Any, result: Any) -> None:
         )
     console.print(table)
     _render_footer(result)
+
+
+def _render_changes(spec: Any, result: Any) -> None:
+    """A rollout of several grade changes: each change's reward beside its logged runs'."""
+    from rich.table import Table
+
+    art, metrics = result.artifact, result.metrics
+    summary = art.extra.get("dataset_summary") or {}
+    unseen = set(art.config.get("unseen") or ())
+    title = (
+        f"{spec.id}: {art.config['strategy']} on {len(art.config['transitions'])} grade changes, "
+        f"{metrics['n_episodes'] // len(art.config['transitions'])} {_stream(art)} episodes each "
+        f"(seed {art.seed}); * = no logged runs of the change"
+    )
+    table = Table(title=title, title_justify="left")
+    for column in ("change", "mean ± std", "median", "lowest", "logged mean", "logged best"):
+        table.add_column(column, justify="left" if column == "change" else "right")
+    for label, m in metrics["by_transition"].items():
+        logged = (summary.get(label) or {}).get("cumulative_reward") or {}
+        best = ((summary.get(label) or {}).get("best") or {}).get("cumulative_reward")
+        table.add_row(
+            label + (" *" if label in unseen else ""),
+            f"{m['mean']:.1f} ± {m['std']:.1f}" if m["n"] else "—",
+            f"{m['median']:.1f}" if m["n"] else "—",
+            f"{m['min']:.1f}" if m["n"] else "—",
+            f"{logged['mean']:.1f}" if "mean" in logged else "—",
+            f"{best:.1f}" if best is not None else "—",
+        )
+    console.print(table)
+    reward = metrics.get("cumulative_reward")
+    if reward:
+        console.print(f"all changes: {reward['mean']:.1f} ± {reward['std']:.1f}")
+    _render_footer(result)
+
+
+def _stream(art: Any) -> str:
+    """Which episodes a rollout ran: "evaluation" or "validation"."""
+    return str(art.config.get("purpose", "evaluation"))
 
 
 def _render_footer(result: Any) -> None:

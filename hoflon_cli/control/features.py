@@ -2,7 +2,9 @@
 
 A model's feature names come from its training feature spec; their meaning comes from the plant
 spec, exactly as the dataset defines the columns of row k: an observation y_k, an error e_k, an
-integrator I_k (held for a candidate whose action sits on a bound) or an action.
+integrator I_k (held for a candidate whose action sits on a bound), an action, or — for a model
+conditioned on the target — the set-point of a tracked output (constant over the episodes of
+one grade change, the spec's own ``setpoint``).
 """
 
 from __future__ import annotations
@@ -22,7 +24,8 @@ __all__ = ["FeatureLayout", "FeatureRows", "model_features"]
 
 
 class FeatureLayout:
-    """Where each model feature comes from: an observation, an error, an integrator or an action.
+    """Where each model feature comes from: an observation, an error, an integrator, an action
+    or a set-point (``sp_<tracked output>``, the spec's ``setpoint``).
 
     The names come from the model (its training feature spec); their meaning comes from the plant
     spec, exactly as the dataset defines the columns of row k.
@@ -33,7 +36,7 @@ class FeatureLayout:
         model: What the layout is for (only used in messages), e.g. "critic".
 
     Raises:
-        ArtifactError: A feature is not an observation, error, integrator or action.
+        ArtifactError: A feature is not an observation, error, integrator, action or set-point.
     """
 
     def __init__(self, spec: PlantSpec, features: Sequence[str], model: str = "model") -> None:
@@ -43,6 +46,7 @@ class FeatureLayout:
             "error": tuple(spec.errors),
             "integrator": tuple(spec.integrators),
             "action": tuple(s.name for s in spec.actions),
+            "setpoint": spec.setpoint_features,
         }
         self._columns: dict[str, list[tuple[int, int]]] = {key: [] for key in sources}
         for column, name in enumerate(self.features):
@@ -52,8 +56,8 @@ class FeatureLayout:
                     break
             else:
                 raise ArtifactError(
-                    f"{model} feature '{name}' is not an observation, error, integrator or "
-                    f"action of plant {spec.id}"
+                    f"{model} feature '{name}' is not an observation, error, integrator, "
+                    f"action or set-point of plant {spec.id}"
                 )
         self.n_features = len(self.features)
         self.n_actions = spec.n_actions
@@ -67,6 +71,7 @@ class FeatureLayout:
         )
         self.low = spec.action_low
         self.high = spec.action_high
+        self._setpoint = np.asarray(spec.setpoint, dtype=np.float64)
 
     def base(
         self,
@@ -91,6 +96,8 @@ class FeatureLayout:
         for key, array in arrays.items():
             for column, index in self._columns[key]:
                 rows[:, column] = array[:, index]
+        for column, index in self._columns["setpoint"]:
+            rows[:, column] = self._setpoint[index]
         held_rows = None
         if held is not None and len(self.integrator_columns):
             held_rows = np.asarray(held, dtype=np.float64)[:, self.integrator_sources]

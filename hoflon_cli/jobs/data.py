@@ -36,6 +36,7 @@ __all__ = [
     "dataset_transitions",
     "transition_runs",
     "historical_metrics",
+    "with_targets",
     "PLOT_SUFFIXES",
 ]
 
@@ -274,6 +275,34 @@ def transition_runs(frame: Any, plant: PlantDefinition) -> Any:
     labels = run_transitions(frame, plant.grades.default.label)
     runs = labels.index[labels == plant.transition_label]
     return frame[frame["run_id"].isin(runs)].reset_index(drop=True)
+
+
+def with_targets(frame: Any, plant: PlantDefinition) -> Any:
+    """``frame`` with the set-point columns of a model conditioned on the target (method.md §5.5).
+
+    Each row gets the scaled set-point of its run's grade change (``spec.setpoint_features``);
+    a dataset without a ``transition`` column is the plant's default change throughout.
+
+    Raises:
+        HoflonError: The plant has no grade changes.
+    """
+    import numpy as np
+
+    from hoflon_cli.data.io import run_transitions
+
+    if plant.grades is None:
+        raise HoflonError(
+            f"condition = 'target' is for a plant with grade changes (paper); plant "
+            f"{plant.short} has one set-point"
+        )
+    labels = run_transitions(frame, plant.grades.default.label)
+    targets = {label: plant.for_transition(label).spec.setpoint for label in set(labels)}
+    per_run = np.array([targets[label] for label in labels], dtype=np.float64)
+    rows = per_run[labels.index.get_indexer(frame["run_id"])]
+    out = frame.copy()
+    for i, name in enumerate(plant.spec.setpoint_features):
+        out[name] = rows[:, i]
+    return out
 
 
 def historical_metrics(dataset: Artifact, plant: PlantDefinition) -> dict[str, Any]:

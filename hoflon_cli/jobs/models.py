@@ -156,9 +156,10 @@ def load_critic_and_aae(
     from hoflon_cli.learn.aae import AdversarialAutoencoder
     from hoflon_cli.learn.critics import load_critic
 
-    spec = plant.spec
+    spec = _trained_on(plant.spec, models.critic, "critic")
     critic = load_critic(models.critic.path, plant=spec.id, features=spec.critic_features)
     aae = AdversarialAutoencoder.load(models.aae.path, plant=spec.id, scoring=manifold_pass)
+    spec = _trained_on(plant.spec, models.aae, "aae")
     allowed = (tuple(spec.aae_features), tuple(spec.aae_features_with_integrators))
     if tuple(aae.features) not in allowed:
         raise ArtifactError(
@@ -171,5 +172,14 @@ def load_iql(plant: PlantDefinition, models: ModelChoice) -> Any:
     """The frozen IQL policy model of ``models``, checked against the plant's state features."""
     from hoflon_cli.learn.iql import IQLPolicyModel
 
-    spec = plant.spec
+    spec = _trained_on(plant.spec, models.iql, "iql")
     return IQLPolicyModel.load(models.iql.path, plant=spec.id, features=spec.state_features)
+
+
+def _trained_on(spec: PlantSpec, model: Artifact, kind: str) -> PlantSpec:
+    """The spec whose features a model was trained on: the plant's, or the plant's
+    conditioned on the target when its config says ``condition = "target"`` (method.md §5.5)."""
+    from hoflon_cli.learn.features import read_model_json
+
+    config = read_model_json(model.path, kind).get("config") or {}
+    return spec.conditioned() if config.get("condition") == "target" else spec

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from hoflon_cli.errors import HoflonError
-from hoflon_cli.jobs.data import load_dataset
+from hoflon_cli.jobs.data import load_dataset, with_targets
 from hoflon_cli.jobs.store import Commit, ProgressFactory, no_progress
 from hoflon_cli.plants.base import PlantSpec
 from hoflon_cli.plants.definition import PlantDefinition
@@ -158,17 +158,21 @@ def train(
     spec = plant.spec
     config = load_config(how.config, plant, kind, path=config_path, profile=profile)
     data = load_dataset(store, dataset, spec)
+    frame = data.frame
+    if config.condition == "target":  # the set-point joins the features (method.md §5.5)
+        frame = with_targets(frame, plant)
+        spec = spec.conditioned()
     commit = Commit(store, kind, spec.id)
     with progress(f"{spec.short}: {kind}", how.total(config, spec)) as advance:
 
         def report(i: int, **fields: Any) -> None:
             advance(1, **fields)
 
-        model, metrics = how.trainer(data.frame, spec, config, seed, progress=report)
+        model, metrics = how.trainer(frame, spec, config, seed, progress=report)
 
     def fill(writer: Any) -> None:
         model.save(writer.path)
-        figures = how.figures(model, data.frame, spec, writer.path)
+        figures = how.figures(model, frame, spec, writer.path)
         writer.metrics.update(metrics)
         writer.extra.update(
             {

@@ -59,6 +59,7 @@ from hoflon_cli.learn.aae_train import (
 )
 from hoflon_cli.learn.critic import Progress, check_holdout
 from hoflon_cli.learn.features import (
+    CONDITIONS,
     as_matrix,
     check_model_identity,
     feature_matrix,
@@ -134,7 +135,12 @@ class AAEConfig:
     n_threads: int = 1
     """Torch CPU threads while training (fixed so results do not depend on the machine)."""
 
+    condition: Literal["none", "target"] = "none"
+    """What the model is conditioned on: "none" (the plant's features) or "target" (the
+    set-point of every tracked output joins them; a plant with grade changes, method.md §5.5)."""
+
     def __post_init__(self) -> None:
+        require(self.condition in CONDITIONS, "condition", self.condition, "'none' or 'target'")
         require(self.latent_dim >= 1, "latent_dim", self.latent_dim, ">= 1")
         require(self.learning_rate > 0, "learning_rate", self.learning_rate, "> 0")
         require(self.disc_learning_rate > 0, "disc_learning_rate", self.disc_learning_rate, "> 0")

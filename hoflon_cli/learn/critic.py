@@ -24,6 +24,7 @@ import pandas as pd
 from hoflon_cli.config import config_from_dict, config_to_dict, require
 from hoflon_cli.errors import ArtifactError, DatasetError
 from hoflon_cli.learn.features import (
+    CONDITIONS,
     as_matrix,
     check_model_identity,
     feature_matrix,
@@ -154,8 +155,13 @@ class CriticConfig:
     member 0 is always the critic on every training run, members 1… are fitted on bootstrap
     resamples of whole training runs; the controller scores μ − κσ over them."""
 
+    condition: Literal["none", "target"] = "none"
+    """What the model is conditioned on: "none" (the plant's features) or "target" (the
+    set-point of every tracked output joins them; a plant with grade changes, method.md §5.5)."""
+
     def __post_init__(self) -> None:
         require(0.0 <= self.gamma <= 1.0, "gamma", self.gamma, "in [0, 1]")
+        require(self.condition in CONDITIONS, "condition", self.condition, "'none' or 'target'")
         require(1 <= self.members <= 64, "members", self.members, "in [1, 64]")
         require(
             self.model in ("xgboost", "sparse-gp"), "model", self.model, "'xgboost' or 'sparse-gp'"

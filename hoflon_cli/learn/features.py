@@ -39,10 +39,15 @@ __all__ = [
     "check_model_identity",
     "r2_score",
     "MODEL_SCHEMA_VERSION",
+    "CONDITIONS",
 ]
 
 MODEL_SCHEMA_VERSION = 1
 """Version of the ``model.json`` layout written by every hoflon model."""
+
+CONDITIONS = ("none", "target")
+"""What a model can be conditioned on (``condition`` in ``[critic]``, ``[aae]``, ``[iql]``): the
+plant's own features, or those and the target set-point (docs/method.md §5.5)."""
 
 
 class PlantLike(Protocol):

@@ -39,6 +39,7 @@ from hoflon_cli.learn.critic import (
     set_threads,
 )
 from hoflon_cli.learn.features import (
+    CONDITIONS,
     as_matrix,
     check_model_identity,
     feature_matrix,
@@ -153,8 +154,13 @@ class IQLConfig:
     n_jobs: int = 1
     """XGBoost threads for training and prediction; 0 means all cores (slow when shared)."""
 
+    condition: Literal["none", "target"] = "none"
+    """What the model is conditioned on: "none" (the plant's features) or "target" (the
+    set-point of every tracked output joins them; a plant with grade changes, method.md §5.5)."""
+
     def __post_init__(self) -> None:
         require(0.0 <= self.gamma <= 1.0, "gamma", self.gamma, "in [0, 1]")
+        require(self.condition in CONDITIONS, "condition", self.condition, "'none' or 'target'")
         require(0.0 < self.tau < 1.0, "tau", self.tau, "in (0, 1)")
         require(self.beta > 0, "beta", self.beta, "> 0")
         require(self.w_max > 0, "w_max", self.w_max, "> 0")

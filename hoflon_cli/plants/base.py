@@ -165,6 +165,31 @@ class PlantSpec:
         """Every named signal: observations, actions, then derived columns."""
         return self.observations + self.actions + self.derived
 
+    @property
+    def setpoint_features(self) -> tuple[str, ...]:
+        """Feature names of the target of a model conditioned on it: ``sp_<tracked output>``.
+
+        A conditioned model (``condition = "target"``, docs/method.md §5.5) sees the scaled
+        set-point of every tracked output as a feature, constant within a run.
+        """
+        return tuple(f"sp_{name}" for name in self.tracked)
+
+    def conditioned(self) -> PlantSpec:
+        """This spec with the target among the model features (docs/method.md §5.5).
+
+        The set-point features follow the state features (so the critic's features stay the
+        state features followed by the actions) and end both AAE feature lists.
+        """
+        target = self.setpoint_features
+        state = self.state_features + target
+        return replace(
+            self,
+            state_features=state,
+            critic_features=state + self.action_names,
+            aae_features=self.aae_features + target,
+            aae_features_with_integrators=self.aae_features_with_integrators + target,
+        )
+
     def signal(self, name: str) -> Signal:
         """The signal called ``name``; PlantError if there is none."""
         for s in self.signals:
