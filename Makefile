@@ -76,23 +76,28 @@ reproduce-plant: setup
 	$(call pipeline,$(PLANT),$(STORE),100,100,,2,unconstrained)
 
 # The grade study (docs/method.md §3.6, §5.5): 10 logged runs of each of 34 paper-machine grade
-# changes (8 of the 42 held out by the seed), one critic, AAE and IQL policy conditioned on the
-# target, then 20 evaluation episodes of every change for HOFLON, IQL and the PI and 3 for the
-# oracle (its spread is small and it costs ≈ 10 s an episode), and the report's grade section.
+# changes (8 of the 42 held out by the seed) train one critic, AAE and IQL policy conditioned on
+# the target; then 20 evaluation episodes of every change for HOFLON, IQL and the PI and 3 for
+# the oracle (its spread is small and an episode costs ≈ 10 s). The A -> D specialist beside it:
+# 100 A -> D runs, its critic and AAE, 20 episodes. The models train two at a time (one core each).
 GRADE_EPISODES ?= 20
 GRADE_ORACLE_EPISODES ?= 3
 reproduce-grades: setup  ## the grade study: one controller for all 42 paper-machine grade changes (8 never logged)
-	@start=$$(date +%s); set -e; \
-	$(HOFLON) --store $(STORE) generate-data --plant paper --transitions all --runs-per-transition 10 --hold-out 8 --seed 0 --jobs 2 --tag grades; \
-	$(HOFLON) --store $(STORE) train-aae --plant paper --dataset grades --seed 0 --profile grades & aae=$$!; \
-	$(HOFLON) --store $(STORE) train-critic --plant paper --dataset grades --seed 0 --profile grades; \
-	$(HOFLON) --store $(STORE) train-iql --plant paper --dataset grades --seed 0 --profile grades; \
+	@start=$$(date +%s); set -e; H="$(HOFLON) --store $(STORE)"; \
+	$$H generate-data --plant paper --transitions all --runs-per-transition 10 --hold-out 8 --seed 0 --jobs 2 --tag grades; \
+	$$H generate-data --plant paper --runs 100 --seed 0 --jobs 2 --tag grades-specialist; \
+	( $$H train-aae --plant paper --dataset grades --seed 0 --profile grades && \
+	  $$H train-aae --plant paper --dataset grades-specialist --seed 0 ) & aae=$$!; \
+	$$H train-critic --plant paper --dataset grades --seed 0 --profile grades; \
+	$$H train-iql --plant paper --dataset grades --seed 0 --profile grades; \
+	$$H train-critic --plant paper --dataset grades-specialist --seed 0; \
 	wait $$aae; \
 	for policy in hoflon iql pi; do \
-	  $(HOFLON) --store $(STORE) control --plant paper --artifact grades --transitions all --policy $$policy --episodes $(GRADE_EPISODES) --seed 0 --jobs 2; \
+	  $$H control --plant paper --artifact grades --transitions all --policy $$policy --episodes $(GRADE_EPISODES) --seed 0 --jobs 2; \
 	done; \
-	$(HOFLON) --store $(STORE) control --plant paper --artifact grades --transitions all --policy oracle --episodes $(GRADE_ORACLE_EPISODES) --seed 0 --jobs 2; \
-	$(HOFLON) --store $(STORE) report --plant paper; \
+	$$H control --plant paper --artifact grades --transitions all --policy oracle --episodes $(GRADE_ORACLE_EPISODES) --seed 0 --jobs 2; \
+	$$H control --plant paper --artifact grades-specialist --policy hoflon --episodes $(GRADE_EPISODES) --seed 0 --jobs 2; \
+	$$H report --plant paper; \
 	echo "make reproduce-grades: done in $$(( $$(date +%s) - start )) s" >&2
 
 stress: setup  ## after `make reproduce`: every strategy on drifted, faulty plants (medium, hard), then the reports

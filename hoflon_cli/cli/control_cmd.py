@@ -61,9 +61,8 @@ def control(
 ) -> None:
     """Run closed-loop evaluation episodes of HOFLON, IQL or the historical PI with frozen artifacts.
 
-    Example: hoflon control --plant poly --artifact latest --policy hoflon --episodes 100;
-    on another grade change: hoflon control --plant paper --transition C-F --policy pi;
-    on every grade change: hoflon control --plant paper --transitions all --episodes 20
+    Example: hoflon control --plant poly --artifact latest --policy hoflon --episodes 100; on
+    another grade change: --plant paper --transition C-F; on every one: --transitions all
     """
     from hoflon_cli.jobs.control import control as run
 
@@ -77,11 +76,12 @@ def control(
     )  # fmt: skip
     art = result.artifact
     data = {"artifact": art.id, "path": str(art.path), "artifacts": result.models.ids()}
-    render = _render_changes if transitions is not None else _render
-    emit(ctx, {**data, "metrics": result.metrics}, lambda: render(definition.spec, result))
+    emit(ctx, {**data, "metrics": result.metrics}, lambda: _render(definition.spec, result))
 
 
 def _render(spec: Any, result: Any) -> None:
+    if "transitions" in result.artifact.config:
+        return _render_changes(spec, result)
     from rich.table import Table
 
     from hoflon_cli.evaluate.metrics import metric_columns, metric_label

@@ -78,6 +78,8 @@ def _render(definition: Any, summary: dict[str, Any], report: Any) -> None:
         console.print(section["caption"], width=100)
     if summary.get("scaling"):  # "how much data is enough": the reward columns only
         _render_scaling(summary["scaling"])
+    if summary.get("grades"):
+        _render_grades(summary["grades"])
     if summary["paper"]["rows"]:
         headers, cells = paper_cells(spec, summary["paper"]["rows"])
         console.print(_table("the paper's Table 10", headers, cells))
@@ -109,6 +111,51 @@ def _render_scaling(section: dict[str, Any]) -> None:
                     [[row[i] for i in keep] for row in cells],
                 )
             )
+
+
+_GRADE_HEADERS = {
+    "HOFLON mean": "HOFLON", "IQL mean": "IQL", "PI mean": "PI", "oracle mean": "oracle",
+    "HOFLON ÷ oracle": "H÷oracle", "HOFLON > IQL": "H>IQL",
+    "HOFLON > best logged": "H>best", "HOFLON > PI median": "H>PI med",
+    "models' dataset": "dataset", "episodes": "n", "÷ specialist": "÷ spec.",
+}  # fmt: skip
+_GRADE_FOOTNOTE = (
+    "H÷oracle: HOFLON's mean ÷ the oracle's; H>IQL, H>best, H>PI med: the changes where "
+    "HOFLON's mean beats IQL's, the best logged run (seen changes only), the PI's median episode."
+)
+_GRADE_GROUPS = {"seen (the dataset has runs)": "seen", "unseen, not held out": "unseen"}
+
+
+def _render_grades(section: dict[str, Any]) -> None:
+    """The grade-change section: its table, the default change and the HOFLON ÷ oracle map,
+    narrowed to 100 columns (all of it, and the figure, in the report files)."""
+    from hoflon_cli.report.grades import default_change_cells, grade_cells, map_cells
+
+    def short(headers: list[str]) -> list[str]:
+        return [_GRADE_HEADERS.get(h, h) for h in headers]
+
+    counts = ", ".join(
+        f"{strategy} {entry['episodes_per_change']}"
+        for strategy, entry in section["rollouts"].items()
+    )
+    headers, cells = grade_cells(section)
+    keep = [i for i, header in enumerate(headers) if header != "IQL ÷ oracle"]  # in the figure
+    headers = [headers[i] for i in keep]
+    cells = [[_GRADE_GROUPS.get(row[0], row[0]), *[row[i] for i in keep[1:]]] for row in cells]
+    title = f"every grade change, mean reward (episodes per change: {counts})"
+    console.print(_table(title, short(headers), cells))
+    console.print(_GRADE_FOOTNOTE, width=100)
+    headers, cells = default_change_cells(section)
+    if cells:
+        plant = section["dataset"].split("/")[0] + "/" if section["dataset"] else ""
+        cells = [[cell.removeprefix(plant) for cell in row] for row in cells]
+        console.print(
+            _table(f"{headers[0]}: every change beside the specialist", short(headers), cells)
+        )
+    headers, cells = map_cells(section, "hoflon_vs_oracle")
+    console.print(_table("HOFLON ÷ oracle († held out, * unseen)", headers, cells))
+    for note in section["notes"]:
+        console.print(f"note: {note}", width=100)
 
 
 def report(

@@ -10,6 +10,13 @@ On a plant with grades a report is about one grade change (the plant's default u
 ``transition`` names another): only rollouts of that change are selected (a rollout that
 records none ran the default), and the Historical rows are the dataset's runs of that change —
 from the rollouts' dataset if it has any, else from the newest dataset that does.
+
+A report on the default change also shows every grade change (:mod:`hoflon_cli.report.grades`)
+when the store holds a HOFLON rollout of several changes (``hoflon control --transitions``):
+the newest one, the newest rollout of several changes of each other strategy (those that ran
+the same changes, seed and steps first) and the HOFLON specialist, the newest rollout of the
+default change alone whose models come from another dataset (rollouts of the validation
+streams, ``control --validation``, are left out).
 """
 
 from __future__ import annotations
@@ -29,6 +36,7 @@ from hoflon_cli.jobs.scaling import load_scaling, newest_scaling
 from hoflon_cli.jobs.store import Commit
 from hoflon_cli.plants.base import PlantSpec
 from hoflon_cli.plants.definition import PlantDefinition
+from hoflon_cli.report.grades import GRADE_STRATEGIES, GradeRollout
 from hoflon_cli.report.summary import (
     EPISODES_FILE,
     MODEL_FIGURES,
@@ -51,6 +59,7 @@ __all__ = [
     "rollout_transition",
     "gather_inputs",
     "load_rollout",
+    "load_grade_rollouts",
     "report",
 ]
 
@@ -122,6 +131,8 @@ def rollout_transition(artifact: Artifact, plant: PlantDefinition) -> str | None
     """The grade change a rollout ran (its config's; none recorded: the plant's default)."""
     if plant.grades is None:
         return None
+    if "transitions" in artifact.config:  # several changes: the report's grade-change section
+        return None
     return str(artifact.config.get("transition") or plant.grades.default.label)
 
 
@@ -134,6 +145,11 @@ def _select_rollouts(
         for ref in refs:
             artifact = store.resolve(ref, kind="rollout", plant=spec.id)
             ran = rollout_transition(artifact, plant)
+            if "transitions" in artifact.config:
+                raise HoflonError(
+                    f"rollout {artifact.id} ran {len(artifact.config['transitions'])} grade "
+                    "changes; hoflon report shows it in its grade-change section, without --rollout"
+                )
             if ran != wanted:
                 raise HoflonError(
                     f"rollout {artifact.id} ran {ran}, the report is on {wanted} "
@@ -226,6 +242,10 @@ def gather_inputs(
                     found[model.id] = model
         if found:
             models[kind] = tuple(found.values())
+    grade_rollouts: tuple[Artifact, ...] = ()
+    specialist = None
+    if plant.is_default_transition and plant.grades is not None:
+        grade_rollouts, specialist = _select_grade_rollouts(store, plant, warnings)
     return ReportInputs(
         plant=plant,
         rollouts=tuple(rollouts),
@@ -235,7 +255,83 @@ def gather_inputs(
         warnings=tuple(warnings),
         stress=_select_stress(store, spec) if plant.is_default_transition else (),
         scaling=newest_scaling(store, plant) if plant.is_default_transition else None,
+        grade_rollouts=grade_rollouts,
+        grade_specialist=specialist,
     )
+
+
+def _models_dataset(artifact: Artifact) -> str | None:
+    """The id of the dataset a rollout's models (or, for the PI and the oracle, its
+    comparison) come from; None when it names none."""
+    ids = _lineage_ids(artifact, "dataset")
+    return ids[0] if ids else None
+
+
+def _episodes_key(artifact: Artifact) -> tuple[Any, ...]:
+    """What makes two rollouts of several changes run the same episodes."""
+    config = artifact.config
+    return (tuple(config.get("transitions") or ()), config.get("seed"), config.get("n_steps"))
+
+
+def _select_grade_rollouts(
+    store: ArtifactStore, plant: PlantDefinition, warnings: list[str]
+) -> tuple[tuple[Artifact, ...], Artifact | None]:
+    """The rollouts of several grade changes the report shows (module docstring), HOFLON's
+    first, and the specialist; ((), None) without a HOFLON one. Verified."""
+    # episodes of the validation streams (control --validation) are for choosing settings
+    evaluated = [
+        artifact
+        for artifact in store.list(kind="rollout", plant=plant.id)
+        if artifact.config.get("purpose", "evaluation") == "evaluation"
+    ]
+    mixed: dict[str, list[Artifact]] = {}
+    for artifact in evaluated:
+        if "transitions" in artifact.config:
+            mixed.setdefault(rollout_strategy(artifact), []).append(artifact)
+    if not mixed:
+        return (), None
+    if "hoflon" not in mixed:
+        warnings.append(
+            f"the store has rollouts of every grade change ({', '.join(sorted(mixed))}) but "
+            "none of HOFLON, so the report has no grade-change section — run: hoflon control "
+            f"--plant {plant.short} --transitions all --policy hoflon"
+        )
+        return (), None
+    reference = max(mixed["hoflon"], key=lambda a: a.version)
+    chosen = [reference]
+    for strategy in GRADE_STRATEGIES[1:]:
+        candidates = mixed.get(strategy, [])
+        same = [a for a in candidates if _episodes_key(a) == _episodes_key(reference)]
+        if candidates:
+            chosen.append(max(same or candidates, key=lambda a: a.version))
+    dataset = _models_dataset(reference)
+    for artifact in chosen[1:]:
+        config, ours = artifact.config, reference.config
+        differences = []
+        if config.get("transitions") != ours.get("transitions"):
+            differences.append("other grade changes")
+        for key, what in (("seed", "seed"), ("n_steps", "steps")):
+            if config.get(key) != ours.get(key):
+                differences.append(f"{what} {config.get(key)} (HOFLON {ours.get(key)})")
+        if _models_dataset(artifact) != dataset:
+            differences.append(f"dataset {_models_dataset(artifact)} (HOFLON {dataset})")
+        if differences:
+            warnings.append(
+                f"every grade change: {artifact.id} ({rollout_strategy(artifact)}) is not on "
+                f"HOFLON's episodes ({reference.id}): {', '.join(differences)}"
+            )
+    specialist = None
+    default = plant.grades.default.label if plant.grades is not None else None
+    for artifact in sorted(evaluated, key=lambda a: -a.version):
+        if (
+            rollout_strategy(artifact) == "hoflon"
+            and rollout_transition(artifact, plant) == default
+            and _models_dataset(artifact) not in (None, dataset)
+        ):
+            specialist = store.resolve(artifact.id, kind="rollout")
+            break
+    resolved = tuple(store.resolve(a.id, kind="rollout") for a in chosen)
+    return resolved, specialist
 
 
 def _other_change(plant: PlantDefinition) -> str | None:
@@ -313,6 +409,30 @@ def load_rollout(artifact: Artifact, spec: PlantSpec, label: str | None = None) 
     return rollout_data(artifact, spec, episodes, steps, label)
 
 
+def load_grade_rollouts(
+    inputs: ReportInputs,
+) -> tuple[list[GradeRollout], GradeRollout | None]:
+    """The grade-change section's rollouts and specialist with their ``episodes.parquet``.
+
+    Raises:
+        ArtifactError: an unreadable payload.
+    """
+
+    def load(artifact: Any) -> GradeRollout:  # a store Artifact (ReportInputs types less)
+        return GradeRollout(
+            artifact=artifact,
+            strategy=rollout_strategy(artifact),
+            episodes=_read_parquet(artifact, EPISODES_FILE),
+            dataset=_models_dataset(artifact),
+        )
+
+    specialist = inputs.grade_specialist
+    return (
+        [load(artifact) for artifact in inputs.grade_rollouts],
+        load(specialist) if specialist is not None else None,
+    )
+
+
 def _model_figures(inputs: ReportInputs) -> dict[str, tuple[str, Path]]:
     """The first diagnostic figure each model kind's artifacts carry."""
     found: dict[str, tuple[str, Path]] = {}
@@ -364,15 +484,18 @@ def report(
 
     stress = load_stress(inputs.stress)
     scaling = (inputs.scaling, load_scaling(inputs.scaling)) if inputs.scaling else None
+    grade_rollouts, specialist = load_grade_rollouts(inputs)
 
     def fill(writer: Any) -> None:
         summary = write_report(
-            writer.path, inputs, historical, rollouts, _model_figures(inputs), stress, scaling
-        )
+            writer.path, inputs, historical, rollouts, _model_figures(inputs), stress, scaling,
+            grade_rollouts, specialist,
+        )  # fmt: skip
         writer.metrics.update(report_metrics(summary))
         figures = [f["file"] for f in summary["figures"]]
-        if summary["scaling"]:  # drawn in its own section, not among the figures at the end
-            figures.append(summary["scaling"]["figure"]["file"])
+        for section in ("scaling", "grades"):  # drawn in their own sections, not at the end
+            if summary.get(section):
+                figures.append(summary[section]["figure"]["file"])
         writer.extra.update({"figures": figures})
         written["summary"] = summary
 

@@ -19,6 +19,7 @@ import pandas as pd
 from hoflon_cli.evaluate.metrics import REWARD, episode_metrics
 from hoflon_cli.report import figures as fig
 from hoflon_cli.report.document import render_html, render_markdown
+from hoflon_cli.report.grades import GradeRollout, grade_section
 from hoflon_cli.report.robustness import robustness_summary, write_robustness_figure
 from hoflon_cli.report.scaling import scaling_section
 from hoflon_cli.report.summary import (
@@ -160,6 +161,8 @@ def write_report(
     model_figures: dict[str, tuple[str, Path]] | None = None,
     stress: Sequence[tuple[Any, dict[str, Any], pd.DataFrame]] = (),
     scaling: tuple[Any, dict[str, Any]] | None = None,
+    grade_rollouts: Sequence[GradeRollout] = (),
+    grade_specialist: GradeRollout | None = None,
 ) -> dict[str, Any]:
     """Write ``summary.json``, ``report.md``, ``report.html`` and the figures into ``directory``.
 
@@ -172,6 +175,10 @@ def write_report(
         stress: (artifact, summary, episodes) of each stress level (the robustness section).
         scaling: (artifact, its ``scaling.json``) of the newest scaling artifact (the section
             "How much data is enough"), or None.
+        grade_rollouts: One rollout of every grade change per strategy, HOFLON's first (the
+            section "Every grade change"); empty: no section, and no ``grades`` key.
+        grade_specialist: The HOFLON rollout of the default change alone the section
+            compares with, or None.
 
     Returns:
         The summary (the content of ``summary.json``).
@@ -188,6 +195,14 @@ def write_report(
     if figure is not None:
         summary["figures"].append(figure)
     summary["scaling"] = scaling_section(directory, scaling)
+    grades = inputs.plant.grades
+    if grade_rollouts and grades is not None:  # no key without the section: bytes as before
+        section = grade_section(
+            directory, grades.names, grades.default.label, grade_rollouts, grade_specialist
+        )
+        if section is not None:
+            summary["grades"] = section
+            summary["warnings"] += section["warnings"]
     (directory / SUMMARY_JSON).write_text(
         json.dumps(summary, indent=2, allow_nan=False) + "\n", encoding="utf-8"
     )

@@ -12,6 +12,7 @@ import html
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from hoflon_cli.report.grades import grade_blocks
 from hoflon_cli.report.result_robustness import result_cells
 from hoflon_cli.report.robustness import robustness_blocks
 from hoflon_cli.report.scaling import scaling_blocks
@@ -105,6 +106,7 @@ def report_document(summary: dict[str, Any], spec: PlantSpec) -> tuple[str, list
             blocks.append(("note", summary["paper"]["note"]))
     blocks += robustness_blocks(summary.get("robustness") or [], STRATEGY_LABELS)
     blocks += scaling_blocks(summary.get("scaling"))
+    blocks += grade_blocks(summary.get("grades"))
     if summary["figures"]:
         blocks.append(("h", 2, "Figures"))
         for figure in summary["figures"]:

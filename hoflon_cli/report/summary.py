@@ -152,6 +152,11 @@ class ReportInputs:
     """The newest stress artifact of each level (the robustness section), if any."""
     scaling: Artifact | None = None
     """The newest scaling artifact (the section "How much data is enough"), if any."""
+    grade_rollouts: tuple[Artifact, ...] = ()
+    """The rollouts of every grade change, one per strategy, HOFLON's first (the section
+    "Every grade change", :mod:`hoflon_cli.report.grades`); empty: no section."""
+    grade_specialist: Artifact | None = None
+    """The HOFLON rollout of the default change alone that the section compares with."""
 
     @property
     def spec(self) -> PlantSpec:
@@ -166,6 +171,9 @@ class ReportInputs:
             for artifact in self.models.get(kind, ()):
                 out.setdefault(artifact.id, artifact)
         for artifact in (*self.stress, *([self.scaling] if self.scaling else [])):
+            out.setdefault(artifact.id, artifact)
+        specialist = [self.grade_specialist] if self.grade_specialist else []
+        for artifact in (*self.grade_rollouts, *specialist):
             out.setdefault(artifact.id, artifact)
         for artifact in self.rollouts:
             out.setdefault(artifact.id, artifact)

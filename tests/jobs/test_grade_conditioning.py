@@ -1,0 +1,191 @@
+"""One controller for several grade changes: models conditioned on the target, and one rollout
+of many changes (``control --transitions``).
+
+A mixed toy dataset (four changes, one held out) trains a critic, an AAE and an IQL policy with
+``condition = "target"``: the set-point of every tracked output joins their features, taken
+from each run's change. ``control --transitions`` then runs every listed change into one
+rollout whose episodes of a change are exactly those of ``--transition`` alone.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from hoflon_cli.control.features import FeatureLayout
+from hoflon_cli.data.generate import generate_mixed, plan_mixed
+from hoflon_cli.data.io import TRANSITION_COLUMN
+from hoflon_cli.errors import HoflonError
+from hoflon_cli.jobs.data import with_targets
+from hoflon_cli.plants import PAPER, POLY
+from hoflon_cli.plants.paper import GRADES, PAPER_GRADES, Y_NOMINAL
+from hoflon_cli.store import ArtifactStore
+
+LISTED = "A-D,C-F,B-G,D-B"
+SEED = 5
+CONDITIONED = """
+[critic]
+condition = "target"
+[aae]
+condition = "target"
+[iql]
+condition = "target"
+"""
+
+
+def _files(root: Path) -> list[str]:
+    return sorted(str(p.relative_to(root)) for p in root.rglob("*") if p.is_file())
+
+
+def _scaled(grade: str) -> np.ndarray:
+    return (np.array(GRADES[grade]) - Y_NOMINAL) / Y_NOMINAL
+
+
+def test_the_conditioned_spec_adds_the_target_after_the_state() -> None:
+    spec = PAPER.spec
+    conditioned = spec.conditioned()
+    target = ("sp_Y1", "sp_Y2", "sp_Y3")
+    assert spec.setpoint_features == target
+    assert conditioned.state_features == spec.state_features + target
+    assert conditioned.critic_features == conditioned.state_features + spec.action_names
+    assert conditioned.aae_features == spec.aae_features + target
+    # the spec itself (what datasets and model files record) is unchanged
+    assert spec.to_dict() == PAPER.spec.to_dict() and "sp_Y1" not in spec.critic_features
+
+
+def test_every_row_carries_the_set_point_of_its_runs_change() -> None:
+    plan = plan_mixed(PAPER, PAPER_GRADES.parse_list(LISTED), 2, seed=SEED, n_held_out=1)
+    frame = with_targets(generate_mixed(PAPER, plan, n_steps=6).frame, PAPER)
+    for _, rows in frame.groupby("run_id"):
+        target = rows[TRANSITION_COLUMN].iloc[0].split("-")[1]
+        np.testing.assert_allclose(
+            rows[["sp_Y1", "sp_Y2", "sp_Y3"]].to_numpy(), np.tile(_scaled(target), (6, 1))
+        )
+    assert frame[TRANSITION_COLUMN].nunique() == 3  # one of the four is held out
+
+
+def test_a_dataset_without_a_transition_column_is_the_default_change() -> None:
+    plan = plan_mixed(PAPER, PAPER_GRADES.parse_list("A-D,C-F"), 1, seed=SEED)
+    frame = generate_mixed(PAPER, plan, n_steps=3).frame.drop(columns=TRANSITION_COLUMN)
+    out = with_targets(frame, PAPER)
+    np.testing.assert_allclose(
+        out[["sp_Y1", "sp_Y2", "sp_Y3"]].to_numpy(), np.tile(_scaled("D"), (6, 1))
+    )
+    with pytest.raises(HoflonError, match="grade changes"):
+        with_targets(frame, POLY)
+
+
+def test_the_feature_layout_fills_the_target_of_the_episodes_change() -> None:
+    plant = PAPER.for_transition("C-F")
+    names = (*plant.spec.conditioned().state_features,)
+    layout = FeatureLayout(plant.spec, names, "IQL policy")
+    y = np.full((2, 3), 0.1)
+    e = np.full((2, 3), -0.2)
+    integrators = np.zeros((2, 4))
+    rows = layout.base(y, e, integrators).rows
+    np.testing.assert_allclose(rows[:, -3:], np.tile(_scaled("F"), (2, 1)))
+    np.testing.assert_allclose(rows[:, :3], y)
+
+
+@pytest.fixture
+def conditioned(store: Path, cli, tmp_path: Path) -> dict[str, str]:
+    """A mixed dataset (one of four changes held out) and conditioned small models on it."""
+    config = tmp_path / "conditioned.toml"
+    config.write_text(CONDITIONED, encoding="utf-8")
+    args = ("generate-data", "--plant", "paper", "--transitions", LISTED)
+    more = ("--runs-per-transition", "3", "--hold-out", "1", "--seed", str(SEED))
+    dataset = cli.json_out(cli(store, *args, *more, json=True))["artifact"]
+    ids = {"dataset": dataset}
+    for kind in ("critic", "aae", "iql"):
+        run = (f"train-{kind}", "--plant", "paper", "--profile", "small", "--dataset", dataset)
+        ids[kind] = cli.json_out(cli(store, *run, "--config", str(config), json=True))["artifact"]
+    return ids
+
+
+def test_conditioned_models_see_the_target_and_control_every_change(
+    store: Path, cli, conditioned: dict[str, str]
+) -> None:
+    artifacts = ArtifactStore(store)
+    for kind in ("critic", "aae", "iql"):
+        meta = json.loads((artifacts.resolve(conditioned[kind]).path / "model.json").read_text())
+        assert meta["config"]["condition"] == "target"
+        assert meta["features"][-3:] == ["sp_Y1", "sp_Y2", "sp_Y3"] or kind != "aae"
+        assert {"sp_Y1", "sp_Y2", "sp_Y3"} <= set(meta["features"])
+    models = ("--critic", conditioned["critic"], "--aae", conditioned["aae"])
+    models += ("--iql", conditioned["iql"])
+    run = ("--episodes", "2", "--steps", "8", "--profile", "small", "--seed", "3", *models)
+    for policy in ("hoflon", "iql", "pi"):
+        jobs = ("--jobs", "2") if policy == "hoflon" else ()  # whole changes side by side
+        mixed = cli.json_out(
+            cli(store, "control", "--plant", "paper", "--transitions", LISTED, "--policy",
+                policy, *run, *jobs, json=True)
+        )  # fmt: skip
+        rollout = artifacts.resolve(mixed["artifact"])
+        held_out = artifacts.resolve(conditioned["dataset"]).config["held_out"]
+        assert rollout.config["transitions"] == LISTED.split(",")
+        assert rollout.config["held_out"] == held_out == rollout.config["unseen"]
+        steps = pd.read_parquet(rollout.file("steps.parquet"))
+        table = pd.read_parquet(rollout.file("episodes.parquet"))
+        assert list(table["run_id"]) == list(range(8))
+        by = rollout.metrics["by_transition"]
+        for label in LISTED.split(","):
+            ok = table[(table["transition"] == label) & (table["status"] == "ok")]
+            assert by[label]["mean"] == pytest.approx(ok["cumulative_reward"].mean())
+        # a change's episodes are the same alone as among the others
+        alone = cli.json_out(
+            cli(store, "control", "--plant", "paper", "--transition", "C-F", "--policy", policy,
+                *run, json=True)
+        )  # fmt: skip
+        single = pd.read_parquet(artifacts.resolve(alone["artifact"]).file("steps.parquet"))
+        part = steps[steps["transition"] == "C-F"].drop(columns=["transition", "episode"])
+        part = part.assign(run_id=part["run_id"] - 2).reset_index(drop=True)
+        exclude = [c for c in ("solve_ms",) if c in single.columns]  # wall time differs
+        pd.testing.assert_frame_equal(part.drop(columns=exclude), single.drop(columns=exclude))
+    # the single-change report leaves a rollout of several changes out, by name a one-line error
+    result = cli(store, "report", "--plant", "paper", "--rollout", mixed["artifact"], ok=False)
+    assert result.exit_code != 0 and "grade changes" in result.output
+    assert len(result.output.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize(
+    ("args", "phrase"),
+    [
+        (("--plant", "paper", "--transitions", "all", "--transition", "C-F"), "not both"),
+        (("--plant", "poly", "--transitions", "all"), "no grades"),
+        (("--plant", "paper", "--transitions", "A-D,A-H"), "H"),
+        (("--plant", "paper", "--transitions", "A-D,C-C"), "C-C"),
+        (("--plant", "paper", "--transitions", "A-D,A-D"), "twice"),
+    ],
+)
+def test_bad_lists_of_changes_are_one_line_and_store_nothing(store, cli, args, phrase) -> None:
+    before = _files(store)
+    result = cli(store, "control", *args, "--policy", "pi", "--episodes", "1", ok=False)
+    assert result.exit_code not in (0, 1), result.output
+    assert phrase in result.output and len(result.output.strip().splitlines()) == 1
+    assert _files(store) == before
+
+
+def test_conditioning_a_plant_without_grades_is_one_line(store, cli, tmp_path: Path) -> None:
+    config = tmp_path / "conditioned.toml"
+    config.write_text(CONDITIONED, encoding="utf-8")
+    before = _files(store)
+    for kind in ("critic", "aae", "iql"):
+        args = (f"train-{kind}", "--plant", "poly", "--profile", "small", "--config", str(config))
+        result = cli(store, *args, ok=False)
+        assert result.exit_code not in (0, 1) and "grade changes" in result.output, result.output
+        assert len(result.output.strip().splitlines()) == 1
+    result = cli(
+        store, "train-critic", "--plant", "paper", "--config", str(_bad(tmp_path)), ok=False
+    )
+    assert result.exit_code not in (0, 1) and "condition" in result.output
+    assert _files(store) == before
+
+
+def _bad(tmp_path: Path) -> Path:
+    path = tmp_path / "bad.toml"
+    path.write_text('[critic]\ncondition = "grade"\n', encoding="utf-8")
+    return path
