@@ -61,6 +61,13 @@ STEPS = typer.Option(None, "--steps", help="Episode length \\[default: the plant
 RESUME = typer.Option(
     None, "--resume", help="Continue the study of this tuning artifact (vN, tag or id)."
 )
+TRANSITIONS = typer.Option(
+    None,
+    "--transitions",
+    metavar="all|LIST",
+    help="Score each trial on --episodes validation episodes of every listed grade change "
+    "(paper: all, or a list such as A-D,C-F): settings for one controller of them all.",
+)
 WRITE = typer.Option(
     None, "--write-config", help="Also write the best settings here (for control --config)."
 )
@@ -87,6 +94,7 @@ def tune(
     resume: str = RESUME,
     write_config: Path = WRITE,
     tag: str = options.TAG,
+    transitions: str = TRANSITIONS,
 ) -> None:
     """Search the \\[control] settings a space names on validation episodes (Optuna TPE).
 
@@ -102,7 +110,7 @@ def tune(
             critic=critic, aae=aae, episodes=episodes, seed=seed, jobs=jobs, backend=backend,
             scheduler=scheduler, batch_size=batch_size, startup_trials=startup_trials,
             config_path=config, profile=profile, steps=steps, resume=resume,
-            write_config=write_config, tag=tag, progress=progress,
+            write_config=write_config, tag=tag, progress=progress, transitions=transitions,
         )  # fmt: skip
     emit(ctx, _data(result), lambda: _render(result))
 

@@ -29,6 +29,7 @@ __all__ = [
     "build_policy",
     "control_settings",
     "load_strategy_models",
+    "at_rest",
 ]
 
 STRATEGIES = ("hoflon", "iql", "pi", "oracle", "oracle-unconstrained")
@@ -68,14 +69,14 @@ def control_settings(
         settings = load_config(OracleConfig, plant, "oracle", path=config_path, profile=profile)
         if strategy == "oracle-unconstrained":
             settings = dataclasses.replace(settings, honour_limits=False)
-        return _at_rest(plant, settings, "initial_plan")
+        return at_rest(plant, settings, "initial_plan")
     settings = load_config(ControlConfig, plant, "control", path=config_path, profile=profile)
     if solver is not None:
         settings = dataclasses.replace(settings, solver=solver)
-    return _at_rest(plant, settings, "initial_action")
+    return at_rest(plant, settings, "initial_action")
 
 
-def _at_rest(plant: PlantDefinition, settings: Any, field: str) -> Any:
+def at_rest(plant: PlantDefinition, settings: Any, field: str = "initial_action") -> Any:
     """On another grade change, a_{-1} set to the default change's start inputs becomes the
     start grade's: the MVs at rest where the episode starts (docs/method.md §3.6)."""
     if plant.is_default_transition:

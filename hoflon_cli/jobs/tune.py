@@ -142,6 +142,8 @@ class _Study:
     episode_rows: Any
     parent: Artifact | None
     base_options: dict[str, Any]
+    transitions: list[str] | None = None
+    """The grade changes every trial runs (``--transitions``), or None: the plant's own."""
 
 
 def _new_study(store: ArtifactStore, plant: PlantDefinition, options: dict[str, Any]) -> _Study:
@@ -174,6 +176,7 @@ def _new_study(store: ArtifactStore, plant: PlantDefinition, options: dict[str, 
             "config_path": str(Path(config_path).resolve()) if config_path else None,
             "profile": options["profile"],
         },
+        transitions=options["transitions"],
     )
 
 
@@ -183,6 +186,7 @@ _KEPT = {  # option -> (key in the stored config, how the option reads)
     "steps": ("n_steps_option", "--steps"),
     "batch_size": ("batch_size", "--batch-size"),
     "startup_trials": ("startup_trials", "--startup-trials"),
+    "transitions": ("transitions", "--transitions"),
 }
 
 
@@ -200,10 +204,12 @@ def _resumed_study(
             flag = name.replace("_path", "")
             raise HoflonError(f"--resume keeps the study's {flag}: drop --{flag}")
     for name, (key, flag) in _KEPT.items():
-        if options[name] is not None and options[name] != stored[key]:
+        if options[name] is not None and options[name] != stored.get(key):
+            shown = {n: ",".join(v) if isinstance(v, list) else v  # a list of changes
+                     for n, v in (("ours", options[name]), ("theirs", stored.get(key)))}  # fmt: skip
             raise HoflonError(
-                f"{flag} {options[name]} differs from the study's {stored[key]} in {parent.id} "
-                "(a resumed study keeps it)"
+                f"{flag} {shown['ours']} differs from the study's {shown['theirs']} in "
+                f"{parent.id} (a resumed study keeps it)"
             )
     base = control_config_from_dict(stored["base_control"])
     space = load_space(parent.file("space.toml"), plant, base)
@@ -223,6 +229,7 @@ def _resumed_study(
         episode_rows=pd.read_parquet(parent.file("episodes.parquet")),
         parent=parent,
         base_options=stored["base_options"],
+        transitions=stored.get("transitions"),
     )
 
 
@@ -272,8 +279,13 @@ def tune(
     write_config: Path | None = None,
     tag: str | None = None,
     progress: ProgressFactory = no_progress,
+    transitions: str | None = None,
 ) -> TuneResult:
     """Run ``trials`` more trials of a search on validation episodes and commit the study.
+
+    ``transitions`` (``"all"`` or ``"A-D,C-F"``, a plant with grades) scores every trial on
+    ``episodes`` validation episodes of each listed grade change (the mean over all of them):
+    settings for one controller of several changes.
 
     Options left None take their defaults (``DEFAULT_*``), or, with ``resume``, the stored
     study's values; a value that differs from the stored one is refused.
@@ -300,7 +312,7 @@ def tune(
     check_config_path(write_config)
     options = {
         "space": space, "artifact": artifact, "critic": critic, "aae": aae, "seed": seed,
-        "episodes": episodes,
+        "episodes": episodes, "transitions": _changes(plant, transitions),
         "steps": steps, "batch_size": batch_size, "startup_trials": startup_trials,
         "config_path": config_path, "profile": profile,
     }  # fmt: skip
@@ -311,6 +323,8 @@ def tune(
         else _resumed_study(store, plant, resume, options)
     )
     commit = Commit(store, "tuning", spec.id, tag)
+    changes = [plant.for_transition(t) for t in study.transitions] if study.transitions else plant
+    per_trial = study.episodes * (len(study.transitions) if study.transitions else 1)
     loaded: dict[str, tuple[Any, Any]] = {}
     rows = study.trials.to_dict("records")
     episode_rows = study.episode_rows.to_dict("records")
@@ -338,13 +352,14 @@ def tune(
                             plant, study.models, manifold_pass=s.manifold_pass
                         )
                     critic, aae = loaded[s.manifold_pass]
-                    tasks.append((plant, critic, aae, s, study.episodes, study.seed, study.steps))
+                    tasks.append((changes, critic, aae, s, study.episodes, study.seed,
+                                  study.steps))  # fmt: skip
                 results = iter(
                     run_chunks(run_trial, tasks, jobs=jobs, backend=backend, scheduler=address)
                 )
                 for params, (s, reason) in zip(todo, built, strict=True):
                     outcome = next(results) if s is not None else failed_outcome(
-                        study.episodes, reason or "invalid settings"
+                        per_trial, reason or "invalid settings"
                     )  # fmt: skip
                     number = len(rows)
                     rows.append(trial_row(number, batch, params, outcome))
@@ -387,6 +402,18 @@ def tune(
     return result
 
 
+def _changes(plant: PlantDefinition, text: str | None) -> list[str] | None:
+    """The labels of ``--transitions`` (checked), or None without it."""
+    if text is None:
+        return None
+    if plant.grades is None:
+        raise HoflonError(
+            f"plant {plant.short} has no grades: --transitions is for a plant with grade "
+            "changes (paper)"
+        )
+    return [t.label for t in plant.grades.parse_list(text)]
+
+
 def _check_replay(
     study: _Study, rows: list[dict[str, Any]], asked: list[dict[str, Any]], first: int
 ) -> None:
@@ -422,6 +449,8 @@ def _command(plant: PlantDefinition, study: _Study, n_trials: int) -> str:
     ]  # fmt: skip
     if study.steps is not None:
         parts += ["--steps", str(study.steps)]
+    if study.transitions:
+        parts += ["--transitions", ",".join(study.transitions)]
     if study.base_options.get("profile"):
         parts += ["--profile", str(study.base_options["profile"])]
     if study.base_options.get("config_path"):
@@ -491,6 +520,8 @@ def _commit(
         "sampler": "optuna TPESampler(multivariate, constant_liar), seeded per batch",
         "command": command,
     }
+    if study.transitions:
+        run_config["transitions"] = list(study.transitions)
 
     def fill(writer: Any) -> None:
         table.to_parquet(writer.path / "trials.parquet", index=False)

@@ -15,7 +15,7 @@ batches of an interrupted search).
 from __future__ import annotations
 
 import warnings
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from typing import Any
 
@@ -139,7 +139,7 @@ def build_settings(base: Any, params: dict[str, Any]) -> tuple[Any, str | None]:
 
 
 def run_trial(
-    plant: PlantDefinition,
+    plant: PlantDefinition | Sequence[PlantDefinition],
     critic: Any,
     aae: Any,
     settings: Any,
@@ -149,27 +149,34 @@ def run_trial(
 ) -> dict[str, Any]:
     """One trial: ``episodes`` validation episodes of HOFLON with ``settings`` (a worker task).
 
-    An exception (not an interrupt) makes it a failed trial with the exception as its reason.
+    ``plant`` may be several grade changes of one plant (``tune --transitions``): each runs
+    ``episodes`` episodes, from the start grade's resting inputs as ``control`` does, and
+    change c's episode e is run ``c·episodes + e`` of the outcome. An exception (not an
+    interrupt) makes it a failed trial with the exception as its reason.
     """
     from hoflon_cli.control.controller import HoflonController
     from hoflon_cli.evaluate.closed_loop import evaluate
+    from hoflon_cli.jobs.control import at_rest
 
+    changes = [plant] if isinstance(plant, PlantDefinition) else list(plant)
+    outcome: dict[str, Any] = {"run_id": [], "status": [], "cumulative_reward": [], "error": None}
     try:
-        controller = HoflonController(plant, critic, aae, settings)
-        rollout = evaluate(plant, controller, episodes, seed, n_steps=steps, purpose="validation")
+        for c, change in enumerate(changes):
+            controller = HoflonController(change, critic, aae, at_rest(change, settings))
+            rollout = evaluate(
+                change, controller, episodes, seed, n_steps=steps, purpose="validation"
+            )
+            table = rollout.episodes
+            if "cumulative_reward" in table.columns:  # absent only when every episode failed
+                rewards = table["cumulative_reward"].astype(float).tolist()
+            else:
+                rewards = [float("nan")] * len(table)
+            outcome["run_id"] += (table["run_id"].astype(int) + c * episodes).tolist()
+            outcome["status"] += table["status"].tolist()
+            outcome["cumulative_reward"] += rewards
     except Exception as err:  # noqa: BLE001 - a failed trial, not a failed study
-        return failed_outcome(episodes, _reason(err))
-    table = rollout.episodes
-    if "cumulative_reward" in table.columns:  # absent only when every episode failed
-        rewards = table["cumulative_reward"].astype(float).tolist()
-    else:
-        rewards = [float("nan")] * len(table)
-    return {
-        "run_id": table["run_id"].astype(int).tolist(),
-        "status": table["status"].tolist(),
-        "cumulative_reward": rewards,
-        "error": None,
-    }
+        return failed_outcome(episodes * len(changes), _reason(err))
+    return outcome
 
 
 def trial_row(

@@ -189,3 +189,41 @@ def _bad(tmp_path: Path) -> Path:
     path = tmp_path / "bad.toml"
     path.write_text('[critic]\ncondition = "grade"\n', encoding="utf-8")
     return path
+
+
+def test_tune_scores_a_trial_on_every_listed_change(
+    store: Path, cli, conditioned: dict[str, str], tmp_path: Path
+) -> None:
+    space = tmp_path / "space.toml"
+    space.write_text('[control.w_ae]\ntype = "float"\nlow = 0.01\nhigh = 1.0\n', encoding="utf-8")
+    written = tmp_path / "tuned.toml"
+    models = ("--critic", conditioned["critic"], "--aae", conditioned["aae"])
+    run = ("--plant", "paper", "--episodes", "1", "--steps", "6", "--profile", "small", *models)
+    made = cli.json_out(
+        cli(store, "tune", *run, "--space", str(space), "--trials", "2", "--batch-size", "2",
+            "--transitions", "A-D,C-F", "--write-config", str(written), json=True)
+    )  # fmt: skip
+    study = ArtifactStore(store).resolve(made["artifact"])
+    assert study.config["transitions"] == ["A-D", "C-F"]
+    assert "--transitions A-D,C-F" in study.config["command"]
+    episodes = pd.read_parquet(study.file("episodes.parquet"))
+    best = study.metrics["best"]["trial"]
+    chosen = episodes[episodes["trial"] == best].sort_values("run_id")
+    assert list(chosen["run_id"]) == [0, 1]  # one episode of each change
+    # the trial's episodes are control's validation episodes of those changes, settings alike
+    mixed = cli.json_out(
+        cli(store, "control", *run, "--transitions", "A-D,C-F", "--validation", "--config",
+            str(written), json=True)
+    )  # fmt: skip
+    table = pd.read_parquet(
+        ArtifactStore(store).resolve(mixed["artifact"]).file("episodes.parquet")
+    )
+    assert list(table["cumulative_reward"]) == list(chosen["cumulative_reward"])
+    # a resumed study keeps its changes
+    result = cli(store, "tune", "--plant", "paper", "--resume", study.id, "--trials", "1",
+                 "--transitions", "A-D", ok=False)  # fmt: skip
+    assert result.exit_code not in (0, 1) and "--transitions A-D differs" in result.output
+    result = cli(
+        store, "tune", "--plant", "poly", "--trials", "1", "--transitions", "all", ok=False
+    )
+    assert result.exit_code not in (0, 1) and "no grades" in result.output
