@@ -43,6 +43,9 @@ def _render(definition: Any, result: Any, headline: Headline) -> None:
     table.add_row("dataset", result.dataset)
     for what, value in headline(result.metrics):
         table.add_row(what, value)
+    targets = result.metrics.get("targets")
+    if targets:  # condition = "per-target": one model per target grade
+        table.add_row("one model per target", f"{', '.join(targets)} (above: their mean)")
     console.print(table)
     stored(result.artifact)
 

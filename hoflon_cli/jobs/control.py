@@ -17,7 +17,13 @@ from typing import Any
 
 from hoflon_cli.errors import HoflonError
 from hoflon_cli.jobs.data import historical_metrics
-from hoflon_cli.jobs.models import ModelChoice, load_critic_and_aae, load_iql, resolve_models
+from hoflon_cli.jobs.models import (
+    ModelChoice,
+    for_change,
+    load_critic_and_aae,
+    load_iql,
+    resolve_models,
+)
 from hoflon_cli.jobs.store import Commit, ProgressFactory, no_progress
 from hoflon_cli.plants.definition import PlantDefinition
 from hoflon_cli.store import Artifact, ArtifactStore
@@ -89,14 +95,22 @@ def at_rest(plant: PlantDefinition, settings: Any, field: str = "initial_action"
 
 
 def load_strategy_models(
-    plant: PlantDefinition, strategy: str, models: ModelChoice, settings: Any
+    plant: PlantDefinition,
+    strategy: str,
+    models: ModelChoice,
+    settings: Any,
+    *,
+    select: bool = True,
 ) -> tuple[Any, ...]:
     """The frozen models a strategy acts with: (critic, AAE) for HOFLON, (policy,) for IQL,
-    () for the PI and the oracles."""
+    () for the PI and the oracles. ``select=False`` keeps per-target models whole (for
+    :func:`build_policy` to pick each change's)."""
     if strategy == "iql":
-        return (load_iql(plant, models),)
+        return (load_iql(plant, models, select=select),)
     if strategy == "hoflon":
-        return load_critic_and_aae(plant, models, manifold_pass=settings.manifold_pass)
+        return load_critic_and_aae(
+            plant, models, manifold_pass=settings.manifold_pass, select=select
+        )
     return ()
 
 
@@ -121,6 +135,7 @@ def build_policy(
         return PIPolicy(plant, randomize=True)
     if loaded is None:
         loaded = load_strategy_models(plant, strategy, models, settings)
+    loaded = tuple(for_change(model, plant) for model in loaded)  # per-target: the change's
     if strategy == "iql":
         from hoflon_cli.control.iql_policy import IQLController
 
@@ -210,7 +225,7 @@ def control(
     # read (and validate) the historical runs of this change before the episodes, so a bad
     # dataset file fails before the work
     historical = [historical_metrics(models.dataset, change) for change in changes]
-    loaded = load_strategy_models(changes[0], strategy, models, settings[0])
+    loaded = load_strategy_models(changes[0], strategy, models, settings[0], select=False)
     mixed = transitions is not None
     label = f"{spec.short}: {strategy} episodes" + (f", {len(changes)} changes" if mixed else "")
     purpose = "validation" if validation else "evaluation"

@@ -37,6 +37,7 @@ __all__ = [
     "transition_runs",
     "historical_metrics",
     "with_targets",
+    "runs_by_target",
     "PLOT_SUFFIXES",
 ]
 
@@ -303,6 +304,29 @@ def with_targets(frame: Any, plant: PlantDefinition) -> Any:
     for i, name in enumerate(plant.spec.setpoint_features):
         out[name] = rows[:, i]
     return out
+
+
+def runs_by_target(frame: Any, plant: PlantDefinition) -> dict[str, Any]:
+    """The rows of ``frame`` by the target grade of their run's change, in grade order.
+
+    Raises:
+        HoflonError: The plant has no grade changes.
+    """
+    from hoflon_cli.data.io import run_transitions
+
+    if plant.grades is None:
+        raise HoflonError(
+            f"condition = 'per-target' is for a plant with grade changes (paper); plant "
+            f"{plant.short} has one set-point"
+        )
+    labels = run_transitions(frame, plant.grades.default.label)
+    target = {run: plant.grades.parse(label).target for run, label in labels.items()}
+    grade_of_row = frame["run_id"].map(target)
+    return {
+        grade: frame[grade_of_row == grade].reset_index(drop=True)
+        for grade in plant.grades.names
+        if (grade_of_row == grade).any()
+    }
 
 
 def historical_metrics(dataset: Artifact, plant: PlantDefinition) -> dict[str, Any]:

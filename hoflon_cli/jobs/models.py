@@ -9,6 +9,7 @@ model belongs to the plant and has the features the plant defines.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from hoflon_cli.errors import ArtifactError, StoreError
@@ -16,7 +17,14 @@ from hoflon_cli.plants.base import PlantSpec
 from hoflon_cli.plants.definition import PlantDefinition
 from hoflon_cli.store import Artifact, ArtifactStore
 
-__all__ = ["ModelChoice", "NEEDED", "resolve_models", "load_critic_and_aae", "load_iql"]
+__all__ = [
+    "ModelChoice",
+    "NEEDED",
+    "resolve_models",
+    "load_critic_and_aae",
+    "load_iql",
+    "for_change",
+]
 
 NEEDED: dict[str, tuple[str, ...]] = {
     "hoflon": ("critic", "aae"),
@@ -143,37 +151,85 @@ def resolve_models(
 
 
 def load_critic_and_aae(
-    plant: PlantDefinition, models: ModelChoice, *, manifold_pass: str = "torch"
+    plant: PlantDefinition,
+    models: ModelChoice,
+    *,
+    manifold_pass: str = "torch",
+    select: bool = True,
 ) -> tuple[Any, Any]:
     """The frozen critic and AAE of ``models``, checked against the plant's features.
 
     ``manifold_pass`` is how the AAE will score (``[control] manifold_pass``): with "numpy" its
-    torch weights are not read, and torch is not imported.
+    torch weights are not read, and torch is not imported. Per-target models (method.md §5.5)
+    come as the model of the plant's target grade; with ``select=False`` as the whole set (to
+    pick with :func:`for_change` on each of several changes).
 
     Raises:
-        ArtifactError: A model of another plant, or with features the plant does not define.
+        ArtifactError: A model of another plant, with features the plant does not define, or
+            per-target models without one for the plant's target.
     """
     from hoflon_cli.learn.aae import AdversarialAutoencoder
     from hoflon_cli.learn.critics import load_critic
 
     spec = _trained_on(plant.spec, models.critic, "critic")
-    critic = load_critic(models.critic.path, plant=spec.id, features=spec.critic_features)
-    aae = AdversarialAutoencoder.load(models.aae.path, plant=spec.id, scoring=manifold_pass)
+    critic = _load(
+        models.critic, "critic",
+        lambda path: load_critic(path, plant=spec.id, features=spec.critic_features),
+    )  # fmt: skip
     spec = _trained_on(plant.spec, models.aae, "aae")
     allowed = (tuple(spec.aae_features), tuple(spec.aae_features_with_integrators))
-    if tuple(aae.features) not in allowed:
-        raise ArtifactError(
-            f"{models.aae.id} has features {list(aae.features)} unknown to {spec.id}"
-        )
+
+    def aae_of(path: Path) -> Any:
+        aae = AdversarialAutoencoder.load(path, plant=spec.id, scoring=manifold_pass)
+        if tuple(aae.features) not in allowed:
+            raise ArtifactError(
+                f"{models.aae.id} has features {list(aae.features)} unknown to {spec.id}"
+            )
+        return aae
+
+    aae = _load(models.aae, "aae", aae_of)
+    if select:
+        return for_change(critic, plant), for_change(aae, plant)
     return critic, aae
 
 
-def load_iql(plant: PlantDefinition, models: ModelChoice) -> Any:
-    """The frozen IQL policy model of ``models``, checked against the plant's state features."""
+def load_iql(plant: PlantDefinition, models: ModelChoice, *, select: bool = True) -> Any:
+    """The frozen IQL policy model of ``models``, checked against the plant's state features
+    (per-target models: as :func:`load_critic_and_aae`)."""
     from hoflon_cli.learn.iql import IQLPolicyModel
 
     spec = _trained_on(plant.spec, models.iql, "iql")
-    return IQLPolicyModel.load(models.iql.path, plant=spec.id, features=spec.state_features)
+    model = _load(
+        models.iql, "iql",
+        lambda path: IQLPolicyModel.load(path, plant=spec.id, features=spec.state_features),
+    )  # fmt: skip
+    return for_change(model, plant) if select else model
+
+
+def for_change(model: Any, plant: PlantDefinition) -> Any:
+    """The model a controller on the plant's grade change uses: of per-target models (method.md
+    §5.5), the one of its target grade; any other model as it is.
+
+    Raises:
+        ArtifactError: Per-target models without one for the change's target.
+    """
+    from hoflon_cli.learn.per_target import PerTargetModels
+
+    if not isinstance(model, PerTargetModels):
+        return model
+    change = plant.transition or (plant.grades.default if plant.grades is not None else None)
+    if change is None:
+        raise ArtifactError(f"per-target models need a plant with grade changes, not {plant.id}")
+    return model.for_target(change.target)
+
+
+def _load(artifact: Artifact, kind: str, loader: Any) -> Any:
+    """A model of ``artifact`` read by ``loader``, or its per-target set (each member by it)."""
+    from hoflon_cli.learn.per_target import PerTargetModels, is_per_target
+
+    if is_per_target(artifact.path, kind):
+        return PerTargetModels.load(artifact.path, kind, loader)
+    return loader(artifact.path)
 
 
 def _trained_on(spec: PlantSpec, model: Artifact, kind: str) -> PlantSpec:

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from hoflon_cli.errors import HoflonError
-from hoflon_cli.jobs.data import load_dataset, with_targets
+from hoflon_cli.jobs.data import load_dataset, runs_by_target, with_targets
 from hoflon_cli.jobs.store import Commit, ProgressFactory, no_progress
 from hoflon_cli.plants.base import PlantSpec
 from hoflon_cli.plants.definition import PlantDefinition
@@ -134,6 +134,50 @@ def _no_figures(model: Any, frame: Any, spec: PlantSpec, directory: Path) -> lis
     return []
 
 
+def _per_target(
+    kind: str,
+    how: _Kind,
+    groups: dict[str, Any],
+    spec: PlantSpec,
+    config: Any,
+    seed: int,
+    report: Callable[..., None],
+) -> tuple[Any, dict[str, Any]]:
+    """One ``kind`` model per target grade, each on the runs towards it (method.md §5.5).
+
+    The members train with ``condition = "none"`` and the same seed. The metrics keep every
+    member's under ``targets``; a number is their mean (``train_seconds``: their sum), a list of
+    run ids their union (the hold-out runs of every member), a count (``n_…``) their sum.
+    """
+    import dataclasses
+
+    from hoflon_cli.config import config_to_dict
+    from hoflon_cli.learn.per_target import PerTargetModels
+
+    member_config = dataclasses.replace(config, condition="none")
+    models, per_target = {}, {}
+    for grade, rows in groups.items():
+        models[grade], per_target[grade] = how.trainer(
+            rows, spec, member_config, seed, progress=report
+        )
+    metrics: dict[str, Any] = {}
+    for key in next(iter(per_target.values())):
+        values = [m.get(key) for m in per_target.values()]
+        if key == "train_seconds" or key.startswith("n_"):  # times and counts add up
+            metrics[key] = sum(values)
+        elif all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+            metrics[key] = float(sum(values) / len(values))
+        elif all(isinstance(v, list) and all(isinstance(r, int) for r in v) for v in values):
+            metrics[key] = sorted({r for v in values for r in v})
+        elif all(isinstance(v, dict) for v in values):  # e.g. IQL's R² per action: the mean
+            keys = [k for k in values[0] if all(isinstance(v.get(k), (int, float)) for v in values)]
+            metrics[key] = {k: float(sum(v[k] for v in values) / len(values)) for k in keys}
+    metrics["targets"] = per_target
+    metrics["condition"] = "per-target"
+    model = PerTargetModels(kind, spec.id, models, config_to_dict(config), seed)
+    return model, metrics
+
+
 def train(
     store: ArtifactStore,
     plant: PlantDefinition,
@@ -162,17 +206,22 @@ def train(
     if config.condition == "target":  # the set-point joins the features (method.md §5.5)
         frame = with_targets(frame, plant)
         spec = spec.conditioned()
+    groups = runs_by_target(frame, plant) if config.condition == "per-target" else None
     commit = Commit(store, kind, spec.id)
-    with progress(f"{spec.short}: {kind}", how.total(config, spec)) as advance:
+    total = how.total(config, spec)
+    with progress(f"{spec.short}: {kind}", total * len(groups or [0])) as advance:
 
         def report(i: int, **fields: Any) -> None:
             advance(1, **fields)
 
-        model, metrics = how.trainer(frame, spec, config, seed, progress=report)
+        if groups is None:
+            model, metrics = how.trainer(frame, spec, config, seed, progress=report)
+        else:
+            model, metrics = _per_target(kind, how, groups, spec, config, seed, report)
 
     def fill(writer: Any) -> None:
         model.save(writer.path)
-        figures = how.figures(model, frame, spec, writer.path)
+        figures = [] if groups else how.figures(model, frame, spec, writer.path)
         writer.metrics.update(metrics)
         writer.extra.update(
             {

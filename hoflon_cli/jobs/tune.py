@@ -349,7 +349,7 @@ def tune(
                         continue
                     if s.manifold_pass not in loaded:
                         loaded[s.manifold_pass] = load_critic_and_aae(
-                            plant, study.models, manifold_pass=s.manifold_pass
+                            plant, study.models, manifold_pass=s.manifold_pass, select=False
                         )
                     critic, aae = loaded[s.manifold_pass]
                     tasks.append((changes, critic, aae, s, study.episodes, study.seed,

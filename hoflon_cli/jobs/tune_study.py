@@ -157,12 +157,14 @@ def run_trial(
     from hoflon_cli.control.controller import HoflonController
     from hoflon_cli.evaluate.closed_loop import evaluate
     from hoflon_cli.jobs.control import at_rest
+    from hoflon_cli.jobs.models import for_change
 
     changes = [plant] if isinstance(plant, PlantDefinition) else list(plant)
     outcome: dict[str, Any] = {"run_id": [], "status": [], "cumulative_reward": [], "error": None}
     try:
         for c, change in enumerate(changes):
-            controller = HoflonController(change, critic, aae, at_rest(change, settings))
+            models = (for_change(critic, change), for_change(aae, change))  # per-target
+            controller = HoflonController(change, *models, at_rest(change, settings))
             rollout = evaluate(
                 change, controller, episodes, seed, n_steps=steps, purpose="validation"
             )

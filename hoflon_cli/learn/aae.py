@@ -135,12 +135,18 @@ class AAEConfig:
     n_threads: int = 1
     """Torch CPU threads while training (fixed so results do not depend on the machine)."""
 
-    condition: Literal["none", "target"] = "none"
-    """What the model is conditioned on: "none" (the plant's features) or "target" (the
-    set-point of every tracked output joins them; a plant with grade changes, method.md §5.5)."""
+    condition: Literal["none", "target", "per-target"] = "none"
+    """What the model is conditioned on (a plant with grade changes, method.md §5.5): "none"
+    (the plant's features), "target" (the set-point of every tracked output joins them) or
+    "per-target" (one model per target grade, each on the runs towards it)."""
 
     def __post_init__(self) -> None:
-        require(self.condition in CONDITIONS, "condition", self.condition, "'none' or 'target'")
+        require(
+            self.condition in CONDITIONS,
+            "condition",
+            self.condition,
+            "'none', 'target' or 'per-target'",
+        )
         require(self.latent_dim >= 1, "latent_dim", self.latent_dim, ">= 1")
         require(self.learning_rate > 0, "learning_rate", self.learning_rate, "> 0")
         require(self.disc_learning_rate > 0, "disc_learning_rate", self.disc_learning_rate, "> 0")

@@ -155,13 +155,19 @@ class CriticConfig:
     member 0 is always the critic on every training run, members 1… are fitted on bootstrap
     resamples of whole training runs; the controller scores μ − κσ over them."""
 
-    condition: Literal["none", "target"] = "none"
-    """What the model is conditioned on: "none" (the plant's features) or "target" (the
-    set-point of every tracked output joins them; a plant with grade changes, method.md §5.5)."""
+    condition: Literal["none", "target", "per-target"] = "none"
+    """What the model is conditioned on (a plant with grade changes, method.md §5.5): "none"
+    (the plant's features), "target" (the set-point of every tracked output joins them) or
+    "per-target" (one model per target grade, each on the runs towards it)."""
 
     def __post_init__(self) -> None:
         require(0.0 <= self.gamma <= 1.0, "gamma", self.gamma, "in [0, 1]")
-        require(self.condition in CONDITIONS, "condition", self.condition, "'none' or 'target'")
+        require(
+            self.condition in CONDITIONS,
+            "condition",
+            self.condition,
+            "'none', 'target' or 'per-target'",
+        )
         require(1 <= self.members <= 64, "members", self.members, "in [1, 64]")
         require(
             self.model in ("xgboost", "sparse-gp"), "model", self.model, "'xgboost' or 'sparse-gp'"

@@ -45,9 +45,10 @@ __all__ = [
 MODEL_SCHEMA_VERSION = 1
 """Version of the ``model.json`` layout written by every hoflon model."""
 
-CONDITIONS = ("none", "target")
+CONDITIONS = ("none", "target", "per-target")
 """What a model can be conditioned on (``condition`` in ``[critic]``, ``[aae]``, ``[iql]``): the
-plant's own features, or those and the target set-point (docs/method.md §5.5)."""
+plant's own features, those and the target set-point, or one model per target grade
+(docs/method.md §5.5)."""
 
 
 class PlantLike(Protocol):

@@ -154,13 +154,19 @@ class IQLConfig:
     n_jobs: int = 1
     """XGBoost threads for training and prediction; 0 means all cores (slow when shared)."""
 
-    condition: Literal["none", "target"] = "none"
-    """What the model is conditioned on: "none" (the plant's features) or "target" (the
-    set-point of every tracked output joins them; a plant with grade changes, method.md §5.5)."""
+    condition: Literal["none", "target", "per-target"] = "none"
+    """What the model is conditioned on (a plant with grade changes, method.md §5.5): "none"
+    (the plant's features), "target" (the set-point of every tracked output joins them) or
+    "per-target" (one model per target grade, each on the runs towards it)."""
 
     def __post_init__(self) -> None:
         require(0.0 <= self.gamma <= 1.0, "gamma", self.gamma, "in [0, 1]")
-        require(self.condition in CONDITIONS, "condition", self.condition, "'none' or 'target'")
+        require(
+            self.condition in CONDITIONS,
+            "condition",
+            self.condition,
+            "'none', 'target' or 'per-target'",
+        )
         require(0.0 < self.tau < 1.0, "tau", self.tau, "in (0, 1)")
         require(self.beta > 0, "beta", self.beta, "> 0")
         require(self.w_max > 0, "w_max", self.w_max, "> 0")

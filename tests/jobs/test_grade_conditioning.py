@@ -20,7 +20,7 @@ from hoflon_cli.control.features import FeatureLayout
 from hoflon_cli.data.generate import generate_mixed, plan_mixed
 from hoflon_cli.data.io import TRANSITION_COLUMN
 from hoflon_cli.errors import HoflonError
-from hoflon_cli.jobs.data import with_targets
+from hoflon_cli.jobs.data import runs_by_target, with_targets
 from hoflon_cli.plants import PAPER, POLY
 from hoflon_cli.plants.paper import GRADES, PAPER_GRADES, Y_NOMINAL
 from hoflon_cli.store import ArtifactStore
@@ -227,3 +227,65 @@ def test_tune_scores_a_trial_on_every_listed_change(
         store, "tune", "--plant", "poly", "--trials", "1", "--transitions", "all", ok=False
     )
     assert result.exit_code not in (0, 1) and "no grades" in result.output
+
+
+PER_TARGET = CONDITIONED.replace('"target"', '"per-target"')
+
+
+def test_runs_are_grouped_by_the_target_of_their_change() -> None:
+    plan = plan_mixed(PAPER, PAPER_GRADES.parse_list("A-D,C-D,B-G"), 2, seed=SEED)
+    frame = generate_mixed(PAPER, plan, n_steps=3).frame
+    groups = runs_by_target(frame, PAPER)
+    assert list(groups) == ["D", "G"]
+    assert set(groups["D"][TRANSITION_COLUMN]) == {"A-D", "C-D"}
+    assert groups["D"]["run_id"].nunique() == 4 and len(groups["G"]) == 6
+    with pytest.raises(HoflonError, match="grade changes"):
+        runs_by_target(frame, POLY)
+
+
+def test_a_per_target_model_is_the_model_of_its_targets_runs(
+    store: Path, cli, tmp_path: Path
+) -> None:
+    from hoflon_cli.data.io import read_dataset, write_dataset
+
+    config = tmp_path / "per-target.toml"
+    config.write_text(PER_TARGET, encoding="utf-8")
+    args = ("generate-data", "--plant", "paper", "--transitions", "A-D,C-F,B-F,D-B")
+    made = cli.json_out(cli(store, *args, "--runs-per-transition", "3", json=True))
+    artifacts = ArtifactStore(store)
+    dataset = artifacts.resolve(made["artifact"])
+    train = ("--plant", "paper", "--profile", "small", "--dataset", dataset.id)
+    ids = {
+        kind: cli.json_out(cli(store, f"train-{kind}", *train, "--config", str(config),
+                               json=True))["artifact"]
+        for kind in ("critic", "aae", "iql")
+    }  # fmt: skip
+    critic = artifacts.resolve(ids["critic"])
+    assert sorted(critic.metrics["targets"]) == ["B", "D", "F"]
+    assert set(critic.metrics["holdout_run_ids"]) == {
+        r for m in critic.metrics["targets"].values() for r in m["holdout_run_ids"]
+    }
+    # target F's critic is the critic of the runs towards F alone, byte for byte
+    frame, metadata = read_dataset(dataset.file("data.parquet"), PAPER.spec, grades=PAPER.grades)
+    towards_f = frame[frame[TRANSITION_COLUMN].str.endswith("-F")]
+    path = tmp_path / "towards-f.parquet"
+    write_dataset(towards_f.reset_index(drop=True), metadata, path)
+    alone = cli.json_out(
+        cli(store, "train-critic", "--plant", "paper", "--profile", "small", "--dataset",
+            str(path), json=True)
+    )  # fmt: skip
+    member = (critic.path / "target_F" / "model.ubj").read_bytes()
+    assert member == (artifacts.resolve(alone["artifact"]).path / "model.ubj").read_bytes()
+    # every change runs on its target's models; a change to a grade without one is refused
+    run = ("control", "--plant", "paper", "--episodes", "1", "--steps", "6", "--profile", "small",
+           "--critic", ids["critic"], "--aae", ids["aae"], "--iql", ids["iql"])  # fmt: skip
+    for policy in ("hoflon", "iql"):
+        mixed = cli.json_out(
+            cli(store, *run, "--transitions", "C-F,D-B,G-F", "--policy", policy, json=True)
+        )
+        by = artifacts.resolve(mixed["artifact"]).metrics["by_transition"]
+        assert set(by) == {"C-F", "D-B", "G-F"} and all(c["n"] == 1 for c in by.values())
+        before = _files(store)
+        result = cli(store, *run, "--transitions", "C-F,B-G", "--policy", policy, ok=False)
+        assert result.exit_code not in (0, 1) and "no model for target grade G" in result.output
+        assert len(result.output.strip().splitlines()) == 1 and _files(store) == before
