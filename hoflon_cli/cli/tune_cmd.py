@@ -64,9 +64,10 @@ RESUME = typer.Option(
 TRANSITIONS = typer.Option(
     None,
     "--transitions",
-    metavar="all|LIST",
+    metavar="all|logged|LIST",
     help="Score each trial on --episodes validation episodes of every listed grade change "
-    "(paper: all, or a list such as A-D,C-F): settings for one controller of them all.",
+    "(paper: all; logged: those the models' dataset has runs of; or a list such as A-D,C-F): "
+    "settings for one controller of them all.",
 )
 WRITE = typer.Option(
     None, "--write-config", help="Also write the best settings here (for control --config)."

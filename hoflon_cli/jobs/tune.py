@@ -158,6 +158,7 @@ def _new_study(store: ArtifactStore, plant: PlantDefinition, options: dict[str, 
     space = load_space(options["space"], plant, base)
     models = resolve_models(store, plant.spec, "hoflon", artifact=options["artifact"] or "latest",
                             critic=options["critic"], aae=options["aae"])  # fmt: skip
+    transitions = _logged(options["transitions"], plant, models)
     return _Study(
         space=space,
         base=base,
@@ -176,7 +177,7 @@ def _new_study(store: ArtifactStore, plant: PlantDefinition, options: dict[str, 
             "config_path": str(Path(config_path).resolve()) if config_path else None,
             "profile": options["profile"],
         },
-        transitions=options["transitions"],
+        transitions=transitions,
     )
 
 
@@ -203,6 +204,9 @@ def _resumed_study(
         if options[name] is not None:
             flag = name.replace("_path", "")
             raise HoflonError(f"--resume keeps the study's {flag}: drop --{flag}")
+    ids = stored["artifacts"]
+    models = resolve_models(store, plant.spec, "hoflon", critic=ids["critic"], aae=ids["aae"])
+    options = {**options, "transitions": _logged(options["transitions"], plant, models)}
     for name, (key, flag) in _KEPT.items():
         if options[name] is not None and options[name] != stored.get(key):
             shown = {n: ",".join(v) if isinstance(v, list) else v  # a list of changes
@@ -214,8 +218,6 @@ def _resumed_study(
     base = control_config_from_dict(stored["base_control"])
     space = load_space(parent.file("space.toml"), plant, base)
     space = dataclasses.replace(space, source=stored["space_source"])
-    ids = stored["artifacts"]
-    models = resolve_models(store, plant.spec, "hoflon", critic=ids["critic"], aae=ids["aae"])
     return _Study(
         space=space,
         base=base,
@@ -283,7 +285,8 @@ def tune(
 ) -> TuneResult:
     """Run ``trials`` more trials of a search on validation episodes and commit the study.
 
-    ``transitions`` (``"all"`` or ``"A-D,C-F"``, a plant with grades) scores every trial on
+    ``transitions`` (``"all"``, ``"logged"``: the changes the models' dataset has runs of, or
+    ``"A-D,C-F"``; a plant with grades) scores every trial on
     ``episodes`` validation episodes of each listed grade change (the mean over all of them):
     settings for one controller of several changes.
 
@@ -411,7 +414,23 @@ def _changes(plant: PlantDefinition, text: str | None) -> list[str] | None:
             f"plant {plant.short} has no grades: --transitions is for a plant with grade "
             "changes (paper)"
         )
+    if text.strip().lower() == "logged":  # resolved with the models (_logged)
+        return ["logged"]
     return [t.label for t in plant.grades.parse_list(text)]
+
+
+def _logged(
+    transitions: list[str] | None, plant: PlantDefinition, models: ModelChoice
+) -> list[str] | None:
+    """``--transitions logged``: the changes the models' dataset has runs of (its held-out
+    changes never among them), in its order; any other list as it is."""
+    from hoflon_cli.jobs.data import dataset_transitions
+
+    if transitions != ["logged"]:
+        return transitions
+    if models.dataset is None:
+        raise HoflonError("--transitions logged needs models whose dataset is in the store")
+    return list(dataset_transitions(models.dataset, plant))
 
 
 def _check_replay(

@@ -219,6 +219,14 @@ def test_tune_scores_a_trial_on_every_listed_change(
         ArtifactStore(store).resolve(mixed["artifact"]).file("episodes.parquet")
     )
     assert list(table["cumulative_reward"]) == list(chosen["cumulative_reward"])
+    # logged: the changes the models' dataset has runs of
+    logged = cli.json_out(
+        cli(store, "tune", *run, "--space", str(space), "--trials", "1", "--batch-size", "1",
+            "--transitions", "logged", "--steps", "3", json=True)
+    )  # fmt: skip
+    dataset = ArtifactStore(store).resolve(conditioned["dataset"]).config
+    expected = [t for t in dataset["transitions"] if t not in dataset["held_out"]]
+    assert ArtifactStore(store).resolve(logged["artifact"]).config["transitions"] == expected
     # a resumed study keeps its changes
     result = cli(store, "tune", "--plant", "paper", "--resume", study.id, "--trials", "1",
                  "--transitions", "A-D", ok=False)  # fmt: skip
