@@ -11,7 +11,7 @@ SMOKE_STORE ?= .smoke-store
 LINT_PATHS := hoflon_cli tests benchmarks examples
 
 .DEFAULT_GOAL := help
-.PHONY: help setup test lint format typecheck smoke reproduce reproduce-poly reproduce-paper reproduce-plant reproduce-grades stress bench robustness clean
+.PHONY: help setup test lint format typecheck smoke reproduce reproduce-poly reproduce-paper reproduce-plant reproduce-grades tune-grades stress bench robustness clean
 
 help:  ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  %-10s %s\n", $$1, $$2}'
@@ -76,12 +76,14 @@ reproduce-plant: setup
 	$(call pipeline,$(PLANT),$(STORE),100,100,,2,unconstrained)
 
 # The grade study (docs/method.md §3.6, §5.5): 10 logged runs of each of 34 paper-machine grade
-# changes (8 of the 42 held out by the seed) train one critic, AAE and IQL policy conditioned on
-# the target; then 20 evaluation episodes of every change for HOFLON, IQL and the PI and 3 for
-# the oracle (its spread is small and an episode costs ≈ 10 s). The A -> D specialist beside it:
-# 100 A -> D runs, its critic and AAE, 20 episodes. The models train two at a time (one core each).
+# changes (8 of the 42 held out by the seed) train one critic, AAE and IQL policy per target
+# grade and HOFLON's weights chosen by `make tune-grades` (--profile grades: hoflon_cli/configs/
+# paper.toml); then 20 evaluation episodes of every change for HOFLON, IQL and the PI and 3 for
+# the oracle (its spread is small and an episode costs ≈ 10 s). Beside it, the A -> D
+# specialist: 100 A -> D runs, its critic and AAE, 20 episodes. Models train two at a time.
 GRADE_EPISODES ?= 20
 GRADE_ORACLE_EPISODES ?= 3
+GRADE_TRIALS ?= 20
 reproduce-grades: setup  ## the grade study: one controller for all 42 paper-machine grade changes (8 never logged)
 	@start=$$(date +%s); set -e; H="$(HOFLON) --store $(STORE)"; \
 	$$H generate-data --plant paper --transitions all --runs-per-transition 10 --hold-out 8 --seed 0 --jobs 2 --tag grades; \
@@ -92,13 +94,17 @@ reproduce-grades: setup  ## the grade study: one controller for all 42 paper-mac
 	$$H train-iql --plant paper --dataset grades --seed 0 --profile grades; \
 	$$H train-critic --plant paper --dataset grades-specialist --seed 0; \
 	wait $$aae; \
-	for policy in hoflon iql pi; do \
+	$$H control --plant paper --artifact grades --transitions all --policy hoflon --profile grades --episodes $(GRADE_EPISODES) --seed 0 --jobs 2; \
+	for policy in iql pi; do \
 	  $$H control --plant paper --artifact grades --transitions all --policy $$policy --episodes $(GRADE_EPISODES) --seed 0 --jobs 2; \
 	done; \
 	$$H control --plant paper --artifact grades --transitions all --policy oracle --episodes $(GRADE_ORACLE_EPISODES) --seed 0 --jobs 2; \
 	$$H control --plant paper --artifact grades-specialist --policy hoflon --episodes $(GRADE_EPISODES) --seed 0 --jobs 2; \
 	$$H report --plant paper; \
 	echo "make reproduce-grades: done in $$(( $$(date +%s) - start )) s" >&2
+
+tune-grades: setup  ## after `make reproduce-grades`: redo the choice of its HOFLON weights (≈ 26 min)
+	$(HOFLON) --store $(STORE) tune --plant paper --artifact grades --transitions logged --space hoflon_cli/configs/tune/paper-grades.toml --episodes 1 --trials $(GRADE_TRIALS) --seed 0 --jobs 2 --write-config grades-tuned.toml
 
 stress: setup  ## after `make reproduce`: every strategy on drifted, faulty plants (medium, hard), then the reports
 	$(PY) benchmarks/bench_stress.py --store $(STORE) --plants paper --levels medium hard --supervised
