@@ -163,9 +163,10 @@ def _per_target(
     metrics: dict[str, Any] = {}
     for key in next(iter(per_target.values())):
         values = [m.get(key) for m in per_target.values()]
-        if key == "train_seconds" or key.startswith("n_"):  # times and counts add up
+        numbers = all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values)
+        if numbers and (key == "train_seconds" or key.startswith("n_")):  # times, counts: sums
             metrics[key] = sum(values)
-        elif all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in values):
+        elif numbers:
             metrics[key] = float(sum(values) / len(values))
         elif all(isinstance(v, list) and all(isinstance(r, int) for r in v) for v in values):
             metrics[key] = sorted({r for v in values for r in v})
