@@ -161,6 +161,8 @@ def _select_rollouts(
     for artifact in store.list(kind="rollout", plant=spec.id):
         if rollout_transition(artifact, plant) != wanted:
             continue
+        if artifact.config.get("purpose", "evaluation") != "evaluation":
+            continue  # validation episodes (control --validation) choose settings, not results
         strategy = rollout_strategy(artifact)
         if strategy not in newest or artifact.version > newest[strategy].version:
             newest[strategy] = artifact

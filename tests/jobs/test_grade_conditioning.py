@@ -297,3 +297,13 @@ def test_a_per_target_model_is_the_model_of_its_targets_runs(
         result = cli(store, *run, "--transitions", "C-F,B-G", "--policy", policy, ok=False)
         assert result.exit_code not in (0, 1) and "no model for target grade G" in result.output
         assert len(result.output.strip().splitlines()) == 1 and _files(store) == before
+
+
+def test_the_report_leaves_validation_rollouts_out(store: Path, cli) -> None:
+    run = ("control", "--plant", "paper", "--policy", "pi", "--episodes", "1", "--steps", "5")
+    evaluated = cli.json_out(cli(store, *run, json=True))["artifact"]
+    validated = cli.json_out(cli(store, *run, "--validation", json=True))["artifact"]
+    assert ArtifactStore(store).resolve(validated).config["purpose"] == "validation"
+    report = cli.json_out(cli(store, "report", "--plant", "paper", json=True))
+    chosen = ArtifactStore(store).resolve(report["artifact"]).config["rollouts"]
+    assert evaluated in chosen and validated not in chosen
