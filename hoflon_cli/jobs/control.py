@@ -134,7 +134,7 @@ def build_policy(
 
         return PIPolicy(plant, randomize=True)
     if loaded is None:
-        loaded = load_strategy_models(plant, strategy, models, settings)
+        loaded = load_strategy_models(plant, strategy, models, settings, select=False)
     loaded = tuple(for_change(model, plant) for model in loaded)  # per-target: the change's
     if strategy == "iql":
         from hoflon_cli.control.iql_policy import IQLController

@@ -289,17 +289,10 @@ def with_targets(frame: Any, plant: PlantDefinition) -> Any:
     """
     import numpy as np
 
-    from hoflon_cli.data.io import run_transitions
-
-    if plant.grades is None:
-        raise HoflonError(
-            f"condition = 'target' is for a plant with grade changes (paper); plant "
-            f"{plant.short} has one set-point"
-        )
-    labels = run_transitions(frame, plant.grades.default.label)
-    targets = {label: plant.for_transition(label).spec.setpoint for label in set(labels)}
-    per_run = np.array([targets[label] for label in labels], dtype=np.float64)
-    rows = per_run[labels.index.get_indexer(frame["run_id"])]
+    target = _row_targets(frame, plant, "target")
+    assert plant.grades is not None  # _row_targets refused a plant without grades
+    setpoints = plant.grades.setpoints
+    rows = np.array([setpoints[grade] for grade in target], dtype=np.float64)
     out = frame.copy()
     for i, name in enumerate(plant.spec.setpoint_features):
         out[name] = rows[:, i]
@@ -312,21 +305,32 @@ def runs_by_target(frame: Any, plant: PlantDefinition) -> dict[str, Any]:
     Raises:
         HoflonError: The plant has no grade changes.
     """
+    target = _row_targets(frame, plant, "per-target")
+    assert plant.grades is not None
+    return {
+        grade: frame[target == grade].reset_index(drop=True)
+        for grade in plant.grades.names
+        if (target == grade).any()
+    }
+
+
+def _row_targets(frame: Any, plant: PlantDefinition, condition: str) -> Any:
+    """The target grade of every row's run (a Series aligned with ``frame``).
+
+    Raises:
+        HoflonError: The plant has no grade changes (``condition`` names what asked).
+    """
     from hoflon_cli.data.io import run_transitions
 
     if plant.grades is None:
         raise HoflonError(
-            f"condition = 'per-target' is for a plant with grade changes (paper); plant "
+            f"condition = '{condition}' is for a plant with grade changes (paper); plant "
             f"{plant.short} has one set-point"
         )
-    labels = run_transitions(frame, plant.grades.default.label)
-    target = {run: plant.grades.parse(label).target for run, label in labels.items()}
-    grade_of_row = frame["run_id"].map(target)
-    return {
-        grade: frame[grade_of_row == grade].reset_index(drop=True)
-        for grade in plant.grades.names
-        if (grade_of_row == grade).any()
-    }
+    grades = plant.grades
+    labels = run_transitions(frame, grades.default.label)
+    target = {run: grades.parse(label).target for run, label in labels.items()}
+    return frame["run_id"].map(target)
 
 
 def historical_metrics(dataset: Artifact, plant: PlantDefinition) -> dict[str, Any]:

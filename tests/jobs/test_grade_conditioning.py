@@ -113,8 +113,9 @@ def test_conditioned_models_see_the_target_and_control_every_change(
     for kind in ("critic", "aae", "iql"):
         meta = json.loads((artifacts.resolve(conditioned[kind]).path / "model.json").read_text())
         assert meta["config"]["condition"] == "target"
-        assert meta["features"][-3:] == ["sp_Y1", "sp_Y2", "sp_Y3"] or kind != "aae"
         assert {"sp_Y1", "sp_Y2", "sp_Y3"} <= set(meta["features"])
+        if kind == "aae":  # the target ends the AAE's features
+            assert meta["features"][-3:] == ["sp_Y1", "sp_Y2", "sp_Y3"]
     models = ("--critic", conditioned["critic"], "--aae", conditioned["aae"])
     models += ("--iql", conditioned["iql"])
     run = ("--episodes", "2", "--steps", "8", "--profile", "small", "--seed", "3", *models)
