@@ -17,7 +17,9 @@ of that constant and the decision is a function of the true state, the step and 
 action alone. Both plants have no process noise, so the predicted trajectory is the one that
 happens; only the paid reward differs (by measurement noise). Consequences: on the CSTR (one
 deterministic start) every episode takes the same actions, and episodes with identical planning
-inputs are solved once (``dedupe``), which is exact, not an approximation.
+inputs are solved once (``dedupe``), which is exact, not an approximation. The solved plans
+are kept across the lockstep chunks an oracle runs (up to :data:`MEMO_PLANS` of them), so the
+second chunk of CSTR episodes on the same worker solves nothing.
 
 Window. Action a_k moves x_{k+1} and hence r_{k+1}, ...; a_{K-1} moves no reward (with the move
 penalty at zero). The window at step k holds the ``n = min(horizon, K-1-k)`` actions
@@ -78,11 +80,16 @@ __all__ = [
     "CollocationPlanner",
     "make_planner",
     "window_length",
+    "MEMO_PLANS",
     "plan_value",
     "ORACLE_LABEL",
     "ORACLE_LOG_COLUMNS",
     "solver_name",
 ]
+
+
+MEMO_PLANS = 4096
+"""Plans an oracle keeps across its chunks (module doc); more are dropped all at once."""
 
 
 def _planner_class(model: Any) -> type[ShootingPlanner] | type[CollocationPlanner]:
@@ -155,12 +162,14 @@ class OracleController:
         self._plant: Plant | list[Plant] | None = None
         self._previous: np.ndarray | None = None
         self._plans: list[np.ndarray | None] = []
+        self._memo: dict[bytes, PlanResult] = {}
         self.step = 0
         self.step_log: list[dict[str, np.ndarray]] = []
 
     def __getstate__(self) -> dict[str, Any]:
         state = dict(self.__dict__)
         state["_planners"] = {}  # rebuilt in the worker from the plant it is handed
+        state["_memo"] = {}
         return state
 
     def reset(self, rngs: Sequence[np.random.Generator]) -> None:
@@ -240,6 +249,9 @@ class OracleController:
         fallback = initial_plan(self.spec, self.config)
         solved: dict[bytes, PlanResult] = {}
         results: list[PlanResult] = []
+        if len(self._memo) >= MEMO_PLANS:  # episodes that never repeat (random starts)
+            self._memo.clear()
+        step = f"|{self.step}|{plants[0].n_steps}"
         for i in range(self._n):
             prev = None if self._previous is None else self._previous[i]
             warm = (
@@ -250,16 +262,18 @@ class OracleController:
                 )
             )
             key = (
-                self._key(plants[i].model_key, self._state[i], prev, warm)
+                self._key(plants[i].model_key + step, self._state[i], prev, warm)
                 if self.config.dedupe
                 else None
             )
             if key is not None and key in solved:
                 results.append(solved[key])
                 continue
-            result = self._planner_for(plants[i]).plan(self._state[i], self.step, prev, warm)
+            result = self._memo.get(key) if key is not None else None
+            if result is None:
+                result = self._planner_for(plants[i]).plan(self._state[i], self.step, prev, warm)
             if key is not None:
-                solved[key] = result
+                solved[key] = self._memo[key] = result
             results.append(result)
         return (
             results,

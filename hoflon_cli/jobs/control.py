@@ -232,7 +232,10 @@ def control(
     with progress(label, episodes * len(changes)) as advance:
         if not mixed:  # one change: its chunks of episodes run in parallel
             agent = build_policy(changes[0], strategy, models, settings[0], loaded)
-            rollout = _episodes(changes[0], agent, episodes, seed, steps, purpose, jobs=jobs,
+            # an oracle on a plant whose episodes all start alike plans one sequence for all
+            # of them, once per worker: one worker is the same episodes for half the work
+            workers = 1 if strategy in ORACLES and _one_start(changes[0]) else jobs
+            rollout = _episodes(changes[0], agent, episodes, seed, steps, purpose, jobs=workers,
                                 progress=advance, backend=backend, scheduler=scheduler)  # fmt: skip
         else:  # several: whole changes run in parallel, each exactly as it runs alone
             from hoflon_cli.parallel import run_chunks
@@ -319,6 +322,15 @@ def _changes(
             "changes (paper)"
         )
     return [plant.for_transition(t.label) for t in plant.grades.parse_list(transitions)]
+
+
+def _one_start(plant: PlantDefinition) -> bool:
+    """Whether every episode of the plant starts from the same state (the CSTR's does)."""
+    import numpy as np
+
+    simulator = plant.make_simulator()
+    starts = simulator.initial_state([np.random.default_rng(0), np.random.default_rng(1)])
+    return bool(np.array_equal(starts[0], starts[1]))
 
 
 def _episodes(

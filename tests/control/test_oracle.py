@@ -287,6 +287,39 @@ def test_closed_loop_bounds_determinism_and_batch_independence(plant: str) -> No
         assert (first.frame["unique_plans"] == 1).all()
 
 
+def test_the_second_chunk_of_cstr_episodes_reuses_the_first_chunks_plans(monkeypatch) -> None:
+    config = load_config(OracleConfig, POLY_PLANT, "oracle", profile="small")
+    fresh = evaluate(POLY_PLANT, OracleController(POLY_PLANT, config), 3, seed=0, n_steps=4)
+    oracle = OracleController(POLY_PLANT, config)
+    calls = []
+    planner_of = oracle._planner_for
+
+    def counting(plant):
+        planner = planner_of(plant)
+        if getattr(planner, "counted", False):
+            return planner
+        planner.counted, plan = True, planner.plan
+
+        def counted(*args):
+            calls.append(args[1])  # the step
+            return plan(*args)
+
+        monkeypatch.setattr(planner, "plan", counted)
+        return planner
+
+    monkeypatch.setattr(oracle, "_planner_for", counting)
+    chunked = evaluate(POLY_PLANT, oracle, 3, seed=0, n_steps=4, chunk_size=1)
+    assert calls == [0, 1, 2, 3]  # the first chunk's four plans, none after it
+    cols = [c for c in fresh.frame.columns if c != "solve_ms"]
+    pd.testing.assert_frame_equal(chunked.frame[cols], fresh.frame[cols])
+
+
+def test_the_oracle_on_the_cstr_runs_its_episodes_on_one_worker() -> None:
+    from hoflon_cli.jobs.control import _one_start
+
+    assert _one_start(POLY_PLANT) and not _one_start(PAPER_PLANT)
+
+
 # ------------------------------------------------------------------------------ CLI, report
 
 
