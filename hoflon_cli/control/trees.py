@@ -410,9 +410,13 @@ def critic_members(critic: Any) -> tuple[Any, ...]:
 
 
 def _critic_forest(critic: Any) -> Forest | None:
-    """The trees of an XGBoost critic (``critic.booster_``), or None when it has none."""
-    from hoflon_cli.learn.forest import read_forest
+    """The trees of an XGBoost critic (``critic.forest`` when it carries its own, as a critic
+    relative to the target does, else ``critic.booster_``'s), or None when it has none."""
+    from hoflon_cli.learn.forest import Forest, read_forest
 
+    own = getattr(critic, "forest", None)
+    if isinstance(own, Forest):
+        return own
     booster = getattr(critic, "booster_", None)
     if booster is None or not hasattr(booster, "save_raw"):
         return None

@@ -37,6 +37,7 @@ __all__ = [
     "transition_runs",
     "historical_metrics",
     "with_targets",
+    "relative_to_targets",
     "runs_by_target",
     "PLOT_SUFFIXES",
 ]
@@ -296,6 +297,28 @@ def with_targets(frame: Any, plant: PlantDefinition) -> Any:
     out = frame.copy()
     for i, name in enumerate(plant.spec.setpoint_features):
         out[name] = rows[:, i]
+    return out
+
+
+def relative_to_targets(frame: Any, plant: PlantDefinition) -> Any:
+    """``frame`` in coordinates relative to each run's target (``condition = "deviation"``,
+    method.md §5.5): every action column minus the target grade's steady-state input.
+
+    The errors are relative to the target already; the tracked outputs are left as they are
+    (a model in these coordinates does not read them, ``PlantSpec.relative``).
+
+    Raises:
+        HoflonError: The plant has no grade changes.
+    """
+    import numpy as np
+
+    target = _row_targets(frame, plant, "deviation")
+    assert plant.grades is not None
+    inputs = plant.grades.inputs
+    offsets = np.array([inputs[grade] for grade in target], dtype=np.float64)
+    out = frame.copy()
+    for i, name in enumerate(plant.spec.action_names):
+        out[name] = out[name].to_numpy(dtype=np.float64) - offsets[:, i]
     return out
 
 

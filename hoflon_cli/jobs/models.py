@@ -208,19 +208,26 @@ def load_iql(plant: PlantDefinition, models: ModelChoice, *, select: bool = True
 
 def for_change(model: Any, plant: PlantDefinition) -> Any:
     """The model a controller on the plant's grade change uses: of per-target models (method.md
-    §5.5), the one of its target grade; any other model as it is.
+    §5.5), the one of its target grade; of a model relative to the target, that model with the
+    target's inputs as its origin; any other model as it is.
 
     Raises:
         ArtifactError: Per-target models without one for the change's target.
     """
     from hoflon_cli.learn.per_target import PerTargetModels
+    from hoflon_cli.learn.relative import is_relative, to_target
 
-    if not isinstance(model, PerTargetModels):
+    per_target = isinstance(model, PerTargetModels)
+    if not per_target and not is_relative(model):
         return model
     change = plant.transition or (plant.grades.default if plant.grades is not None else None)
-    if change is None:
-        raise ArtifactError(f"per-target models need a plant with grade changes, not {plant.id}")
-    return model.for_target(change.target)
+    if change is None or plant.grades is None:
+        what = "per-target models" if per_target else "models relative to the target"
+        raise ArtifactError(f"{what} need a plant with grade changes, not {plant.id}")
+    if per_target:
+        return model.for_target(change.target)
+    inputs = plant.grades.inputs[change.target]
+    return to_target(model, dict(zip(plant.spec.action_names, inputs, strict=True)))
 
 
 def _load(artifact: Artifact, kind: str, loader: Any) -> Any:
@@ -233,9 +240,11 @@ def _load(artifact: Artifact, kind: str, loader: Any) -> Any:
 
 
 def _trained_on(spec: PlantSpec, model: Artifact, kind: str) -> PlantSpec:
-    """The spec whose features a model was trained on: the plant's, or the plant's
-    conditioned on the target when its config says ``condition = "target"`` (method.md §5.5)."""
+    """The spec whose features a model was trained on: the plant's, the plant's conditioned on
+    the target (``condition = "target"``) or relative to it (``"deviation"``, method.md §5.5)."""
     from hoflon_cli.learn.features import read_model_json
 
-    config = read_model_json(model.path, kind).get("config") or {}
-    return spec.conditioned() if config.get("condition") == "target" else spec
+    condition = (read_model_json(model.path, kind).get("config") or {}).get("condition")
+    if condition == "target":
+        return spec.conditioned()
+    return spec.relative() if condition == "deviation" else spec

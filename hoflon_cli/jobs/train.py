@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from hoflon_cli.errors import HoflonError
-from hoflon_cli.jobs.data import load_dataset, runs_by_target, with_targets
+from hoflon_cli.jobs.data import load_dataset, relative_to_targets, runs_by_target, with_targets
 from hoflon_cli.jobs.store import Commit, ProgressFactory, no_progress
 from hoflon_cli.plants.base import PlantSpec
 from hoflon_cli.plants.definition import PlantDefinition
@@ -207,6 +207,9 @@ def train(
     if config.condition == "target":  # the set-point joins the features (method.md §5.5)
         frame = with_targets(frame, plant)
         spec = spec.conditioned()
+    elif config.condition == "deviation":  # relative to each run's target (method.md §5.5)
+        frame = relative_to_targets(frame, plant)
+        spec = spec.relative()
     groups = runs_by_target(frame, plant) if config.condition == "per-target" else None
     commit = Commit(store, kind, spec.id)
     total = how.total(config, spec)

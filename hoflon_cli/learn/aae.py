@@ -135,17 +135,19 @@ class AAEConfig:
     n_threads: int = 1
     """Torch CPU threads while training (fixed so results do not depend on the machine)."""
 
-    condition: Literal["none", "target", "per-target"] = "none"
+    condition: Literal["none", "target", "per-target", "deviation"] = "none"
     """What the model is conditioned on (a plant with grade changes, method.md §5.5): "none"
-    (the plant's features), "target" (the set-point of every tracked output joins them) or
-    "per-target" (one model per target grade, each on the runs towards it)."""
+    (the plant's features), "target" (the set-point of every tracked output joins them),
+    "per-target" (one model per target grade, each on the runs towards it) or "deviation" (one
+    model on every run, in coordinates relative to each run's target: tracking errors and
+    inputs minus the target grade's steady-state inputs)."""
 
     def __post_init__(self) -> None:
         require(
             self.condition in CONDITIONS,
             "condition",
             self.condition,
-            "'none', 'target' or 'per-target'",
+            "'none', 'target', 'per-target' or 'deviation'",
         )
         require(self.latent_dim >= 1, "latent_dim", self.latent_dim, ">= 1")
         require(self.learning_rate > 0, "learning_rate", self.learning_rate, "> 0")

@@ -155,10 +155,12 @@ class CriticConfig:
     member 0 is always the critic on every training run, members 1… are fitted on bootstrap
     resamples of whole training runs; the controller scores μ − κσ over them."""
 
-    condition: Literal["none", "target", "per-target"] = "none"
+    condition: Literal["none", "target", "per-target", "deviation"] = "none"
     """What the model is conditioned on (a plant with grade changes, method.md §5.5): "none"
-    (the plant's features), "target" (the set-point of every tracked output joins them) or
-    "per-target" (one model per target grade, each on the runs towards it)."""
+    (the plant's features), "target" (the set-point of every tracked output joins them),
+    "per-target" (one model per target grade, each on the runs towards it) or "deviation" (one
+    model on every run, in coordinates relative to each run's target: tracking errors and
+    inputs minus the target grade's steady-state inputs)."""
 
     def __post_init__(self) -> None:
         require(0.0 <= self.gamma <= 1.0, "gamma", self.gamma, "in [0, 1]")
@@ -166,7 +168,7 @@ class CriticConfig:
             self.condition in CONDITIONS,
             "condition",
             self.condition,
-            "'none', 'target' or 'per-target'",
+            "'none', 'target', 'per-target' or 'deviation'",
         )
         require(1 <= self.members <= 64, "members", self.members, "in [1, 64]")
         require(
@@ -177,6 +179,13 @@ class CriticConfig:
             "members",
             self.members,
             "1 with model = 'sparse-gp' (a GP has its own standard deviation)",
+        )
+        require(
+            self.condition != "deviation" or (self.model == "xgboost" and self.members == 1),
+            "condition",
+            self.condition,
+            "not 'deviation' for an ensemble or a sparse GP (a critic relative to the target "
+            "moves the splits of one XGBoost critic)",
         )
         check_booster(self)
         check_holdout(self)

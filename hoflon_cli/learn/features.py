@@ -45,10 +45,10 @@ __all__ = [
 MODEL_SCHEMA_VERSION = 1
 """Version of the ``model.json`` layout written by every hoflon model."""
 
-CONDITIONS = ("none", "target", "per-target")
+CONDITIONS = ("none", "target", "per-target", "deviation")
 """What a model can be conditioned on (``condition`` in ``[critic]``, ``[aae]``, ``[iql]``): the
-plant's own features, those and the target set-point, or one model per target grade
-(docs/method.md §5.5)."""
+plant's own features, those and the target set-point, one model per target grade, or one model
+in coordinates relative to the target (docs/method.md §5.5)."""
 
 
 class PlantLike(Protocol):

@@ -154,10 +154,12 @@ class IQLConfig:
     n_jobs: int = 1
     """XGBoost threads for training and prediction; 0 means all cores (slow when shared)."""
 
-    condition: Literal["none", "target", "per-target"] = "none"
+    condition: Literal["none", "target", "per-target", "deviation"] = "none"
     """What the model is conditioned on (a plant with grade changes, method.md §5.5): "none"
-    (the plant's features), "target" (the set-point of every tracked output joins them) or
-    "per-target" (one model per target grade, each on the runs towards it)."""
+    (the plant's features), "target" (the set-point of every tracked output joins them),
+    "per-target" (one model per target grade, each on the runs towards it) or "deviation" (one
+    model on every run, in coordinates relative to each run's target: tracking errors and
+    inputs minus the target grade's steady-state inputs)."""
 
     def __post_init__(self) -> None:
         require(0.0 <= self.gamma <= 1.0, "gamma", self.gamma, "in [0, 1]")
@@ -165,7 +167,7 @@ class IQLConfig:
             self.condition in CONDITIONS,
             "condition",
             self.condition,
-            "'none', 'target' or 'per-target'",
+            "'none', 'target', 'per-target' or 'deviation'",
         )
         require(0.0 < self.tau < 1.0, "tau", self.tau, "in (0, 1)")
         require(self.beta > 0, "beta", self.beta, "> 0")

@@ -190,6 +190,27 @@ class PlantSpec:
             aae_features_with_integrators=self.aae_features_with_integrators + target,
         )
 
+    def relative(self) -> PlantSpec:
+        """This spec's features for a model in coordinates relative to the target
+        (``condition = "deviation"``, docs/method.md §5.5): without the tracked outputs.
+
+        Relative to the target, a tracked output is its error (they differ by the set-point
+        alone), so the error columns carry it; the action columns keep their names and hold
+        each input minus the target grade's steady-state input.
+        """
+        tracked = set(self.tracked)
+
+        def keep(names: tuple[str, ...]) -> tuple[str, ...]:
+            return tuple(name for name in names if name not in tracked)
+
+        return replace(
+            self,
+            state_features=keep(self.state_features),
+            critic_features=keep(self.critic_features),
+            aae_features=keep(self.aae_features),
+            aae_features_with_integrators=keep(self.aae_features_with_integrators),
+        )
+
     def signal(self, name: str) -> Signal:
         """The signal called ``name``; PlantError if there is none."""
         for s in self.signals:
