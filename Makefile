@@ -76,14 +76,14 @@ reproduce-plant: setup
 	$(call pipeline,$(PLANT),$(STORE),100,100,,2,unconstrained)
 
 # The grade study (docs/method.md §3.6, §5.5): 10 logged runs of each of 34 paper-machine grade
-# changes (8 of the 42 held out by the seed) train one critic, AAE and IQL policy per target
-# grade and HOFLON's weights chosen by `make tune-grades` (--profile grades: hoflon_cli/configs/
-# paper.toml); then 20 evaluation episodes of every change for HOFLON, IQL and the PI and 3 for
+# changes (8 of the 42 held out by the seed) train one critic, AAE and IQL policy relative to
+# the target, for every change, and HOFLON's weights chosen by `make tune-grades` (--profile
+# grades: hoflon_cli/configs/paper.toml); then 20 evaluation episodes of every change for HOFLON, IQL and the PI and 3 for
 # the oracle (its spread is small and an episode costs ≈ 10 s). Beside it, the A -> D
 # specialist: 100 A -> D runs, its critic and AAE, 20 episodes. Models train two at a time.
 GRADE_EPISODES ?= 20
 GRADE_ORACLE_EPISODES ?= 3
-GRADE_TRIALS ?= 20
+GRADE_TRIALS ?= 16
 reproduce-grades: setup  ## the grade study: one controller for all 42 paper-machine grade changes (8 never logged)
 	@start=$$(date +%s); set -e; H="$(HOFLON) --store $(STORE)"; \
 	$$H generate-data --plant paper --transitions all --runs-per-transition 10 --hold-out 8 --seed 0 --jobs 2 --tag grades; \
@@ -103,7 +103,7 @@ reproduce-grades: setup  ## the grade study: one controller for all 42 paper-mac
 	$$H report --plant paper; \
 	echo "make reproduce-grades: done in $$(( $$(date +%s) - start )) s" >&2
 
-tune-grades: setup  ## after `make reproduce-grades`: redo the choice of its HOFLON weights (≈ 26 min)
+tune-grades: setup  ## after `make reproduce-grades`: redo the choice of its HOFLON weights (≈ 20 min)
 	$(HOFLON) --store $(STORE) tune --plant paper --artifact grades --transitions logged --space hoflon_cli/configs/tune/paper-grades.toml --episodes 1 --trials $(GRADE_TRIALS) --seed 0 --jobs 2 --write-config grades-tuned.toml
 
 stress: setup  ## after `make reproduce`: every strategy on drifted, faulty plants (medium, hard), then the reports
