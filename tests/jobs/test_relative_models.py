@@ -198,3 +198,58 @@ def test_a_relative_ensemble_or_sparse_gp_critic_is_refused() -> None:
         with pytest.raises(ConfigError, match="deviation"):
             CriticConfig(condition="deviation", **settings)
     assert CriticConfig(condition="deviation").members == 1
+
+
+def _grade_losses():
+    import importlib.util
+    import sys
+
+    path = Path(__file__).resolve().parents[2] / "benchmarks" / "grade_losses.py"
+    spec = importlib.util.spec_from_file_location("hoflon_grade_losses", path)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_loss_analysis_splits_the_gap_to_the_oracle_and_scores_the_critic(
+    store: Path, cli, relative_artifacts: dict[str, str]
+) -> None:
+    losses = _grade_losses()
+    models = ("--critic", relative_artifacts["critic"], "--aae", relative_artifacts["aae"])
+    run = ("--plant", "paper", "--transitions", "A-D,E-C", "--episodes", "2", "--steps", "8")
+    run += ("--profile", "small", "--seed", "3")
+    for policy in ("hoflon", "oracle"):
+        cli(store, "control", *run, "--policy", policy, *(models if policy == "hoflon" else ()))
+    result = losses.analyse(store, episodes=2, phases=[0, 3, 6], early=4)
+    assert list(result["changes"]) == ["A-D", "E-C"]
+    artifacts = ArtifactStore(store)
+    hoflon = artifacts.resolve(result["hoflon"])
+    steps = pd.read_parquet(hoflon.file("steps.parquet"))
+    gamma = artifacts.resolve(relative_artifacts["critic"]).config["gamma"]
+    for label, row in result["changes"].items():
+        # the phases split the whole gap to the oracle
+        gap = row["hoflon"] - row["oracle"]
+        assert sum(row["lost_by_phase"].values()) == pytest.approx(gap)
+        # the critic's error: the change's critic at the visited rows minus what followed
+        visited = steps[steps["transition"] == label]
+        critic = for_change(
+            _trained_critic(store, relative_artifacts),
+            PAPER.for_transition(label),
+        )
+        q = critic.predict(visited[list(critic.features)].to_numpy())
+        returns = np.zeros(len(visited))
+        for _, rows in visited.groupby("run_id").indices.items():
+            acc = 0.0
+            for k in rows[::-1]:
+                acc = visited["reward"].to_numpy()[k] + gamma * acc
+                returns[k] = acc
+        assert row["critic_visited"]["rmse"] == pytest.approx(np.sqrt(np.mean((q - returns) ** 2)))
+    assert result["changes"]["E-C"]["critic_logged"] == {}  # no run went E -> C
+
+
+def _trained_critic(store: Path, ids: dict[str, str]):
+    from hoflon_cli.learn.critics import load_critic
+
+    return load_critic(ArtifactStore(store).resolve(ids["critic"]).path)
