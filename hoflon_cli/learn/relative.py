@@ -116,8 +116,8 @@ def moved_forest(forest: Any, offset: np.ndarray) -> Any:
 
     nodes = forest.nodes.copy()
     inner = nodes[:, 0] >= 0
-    feature = forest.feature
-    shift = offset[feature] * inner
+    shift = np.zeros(len(nodes))
+    shift[inner] = offset[forest.feature[inner]]  # a leaf's tag names no feature
     moving = shift != 0.0
     threshold = nodes[:, 3].view(np.float32)
     threshold[moving] = (threshold[moving].astype(np.float64) + shift[moving]).astype(np.float32)
