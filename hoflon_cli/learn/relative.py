@@ -29,7 +29,10 @@ __all__ = ["RelativeCritic", "RelativeManifold", "RelativePolicy", "to_target", 
 
 
 def is_relative(model: Any) -> bool:
-    """Whether ``model`` was trained relative to the target (``condition = "deviation"``)."""
+    """Whether ``model`` was trained relative to the target (``condition = "deviation"``) and
+    still reads its own coordinates (not yet given a change's origin by :func:`to_target`)."""
+    if isinstance(model, _Relative):
+        return False
     return getattr(getattr(model, "config", None), "condition", "none") == "deviation"
 
 

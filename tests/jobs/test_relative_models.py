@@ -100,6 +100,7 @@ def test_a_change_reads_the_models_with_its_targets_inputs_as_origin(relative_mo
     iql = for_change(relative_models["iql"], change)
     assert isinstance(critic, RelativeCritic) and isinstance(aae, RelativeManifold)
     assert isinstance(iql, RelativePolicy)
+    assert for_change(critic, change) is critic  # a model given its origin stays as it is
     rng = np.random.default_rng(0)
     features = critic.features
     actions = [features.index(a) for a in PAPER.spec.action_names]
