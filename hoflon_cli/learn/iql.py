@@ -357,18 +357,31 @@ class IQLPolicyModel:
     ) -> np.ndarray:
         """Policy actions (n, n_actions) for states, clipped to ``low``/``high`` (default: the
         bounds given at construction)."""
+        return self.clipped(self.raw_actions(states), low, high)
+
+    def raw_actions(self, states: Any) -> np.ndarray:
+        """The policy's actions (n, n_actions) for states, before any clip."""
         self._check_fitted()
         S = as_matrix(states, self.state_features)
-        out = np.column_stack([booster_predict(b, S) for b in self.policy_boosters_])
+        return np.column_stack([booster_predict(b, S) for b in self.policy_boosters_])
+
+    def clipped(
+        self,
+        actions: np.ndarray,
+        low: Sequence[float] | None = None,
+        high: Sequence[float] | None = None,
+    ) -> np.ndarray:
+        """``actions`` clipped to ``low``/``high`` (default: the bounds given at construction;
+        none: unclipped)."""
         low = low if low is not None else self.action_low
         high = high if high is not None else self.action_high
-        if low is not None or high is not None:
-            out = np.clip(
-                out,
-                -np.inf if low is None else np.asarray(low, dtype=np.float64),
-                np.inf if high is None else np.asarray(high, dtype=np.float64),
-            )
-        return out
+        if low is None and high is None:
+            return actions
+        return np.clip(
+            actions,
+            -np.inf if low is None else np.asarray(low, dtype=np.float64),
+            np.inf if high is None else np.asarray(high, dtype=np.float64),
+        )
 
     predict = predict_actions
 

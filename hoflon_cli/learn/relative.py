@@ -172,14 +172,6 @@ class RelativePolicy(_Relative):
     ) -> np.ndarray:
         """The policy's actions plus the target's inputs, clipped to ``low``/``high`` (default:
         the policy's bounds, which are the plant's)."""
-        unbounded = np.full(len(self.offset), np.inf)
-        raw = self.model.predict_actions(states, -unbounded, unbounded) + self.offset
-        low = low if low is not None else self.model.action_low
-        high = high if high is not None else self.model.action_high
-        return np.clip(
-            raw,
-            -np.inf if low is None else np.asarray(low, dtype=np.float64),
-            np.inf if high is None else np.asarray(high, dtype=np.float64),
-        )
+        return self.model.clipped(self.model.raw_actions(states) + self.offset, low, high)
 
     predict = predict_actions

@@ -94,8 +94,13 @@ def test_the_feature_layout_fills_the_target_of_the_episodes_change() -> None:
 @pytest.fixture
 def conditioned(store: Path, cli, tmp_path: Path) -> dict[str, str]:
     """A mixed dataset (one of four changes held out) and conditioned small models on it."""
-    config = tmp_path / "conditioned.toml"
-    config.write_text(CONDITIONED, encoding="utf-8")
+    return train_mixed(store, cli, tmp_path / "conditioned.toml", CONDITIONED)
+
+
+def train_mixed(store: Path, cli, config: Path, settings: str) -> dict[str, str]:
+    """The artifact ids of a mixed dataset of LISTED (one change held out) and of small critic,
+    AAE and IQL models trained on it with the config text ``settings`` (written to ``config``)."""
+    config.write_text(settings, encoding="utf-8")
     args = ("generate-data", "--plant", "paper", "--transitions", LISTED)
     more = ("--runs-per-transition", "3", "--hold-out", "1", "--seed", str(SEED))
     dataset = cli.json_out(cli(store, *args, *more, json=True))["artifact"]

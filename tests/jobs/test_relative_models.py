@@ -31,9 +31,8 @@ from hoflon_cli.learn.relative import RelativeCritic, RelativeManifold, Relative
 from hoflon_cli.plants import PAPER, POLY
 from hoflon_cli.plants.paper import PAPER_GRADES
 from hoflon_cli.store import ArtifactStore
+from tests.jobs.test_grade_conditioning import LISTED, SEED, _files, train_mixed
 
-LISTED = "A-D,C-F,B-G,D-B"
-SEED = 5
 RELATIVE = """
 [critic]
 condition = "deviation"
@@ -42,10 +41,6 @@ condition = "deviation"
 [iql]
 condition = "deviation"
 """
-
-
-def _files(root: Path) -> list[str]:
-    return sorted(str(p.relative_to(root)) for p in root.rglob("*") if p.is_file())
 
 
 def _frame(n_steps: int = 12) -> pd.DataFrame:
@@ -143,16 +138,7 @@ def test_the_compiled_walks_see_the_moved_trees(relative_models) -> None:
 
 @pytest.fixture
 def relative_artifacts(store: Path, cli, tmp_path: Path) -> dict[str, str]:
-    config = tmp_path / "relative.toml"
-    config.write_text(RELATIVE, encoding="utf-8")
-    args = ("generate-data", "--plant", "paper", "--transitions", LISTED)
-    more = ("--runs-per-transition", "3", "--hold-out", "1", "--seed", str(SEED))
-    dataset = cli.json_out(cli(store, *args, *more, json=True))["artifact"]
-    ids = {"dataset": dataset}
-    for kind in ("critic", "aae", "iql"):
-        run = (f"train-{kind}", "--plant", "paper", "--profile", "small", "--dataset", dataset)
-        ids[kind] = cli.json_out(cli(store, *run, "--config", str(config), json=True))["artifact"]
-    return ids
+    return train_mixed(store, cli, tmp_path / "relative.toml", RELATIVE)
 
 
 def test_relative_models_control_every_change_and_one_never_logged(
