@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from hoflon_cli.learn.forest import compiled
+from hoflon_cli.jit import compiled
 
 __all__ = [
     "DEFAULT_LEFT",

@@ -44,7 +44,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from hoflon_cli.errors import ArtifactError
-from hoflon_cli.learn.forest import compiled
+from hoflon_cli.jit import compiled
 
 if TYPE_CHECKING:
     import torch

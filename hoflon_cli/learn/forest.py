@@ -32,6 +32,8 @@ from typing import Any
 
 import numpy as np
 
+from hoflon_cli.jit import compiled
+
 __all__ = [
     "Forest",
     "read_forest",
@@ -359,25 +361,6 @@ class _Reader:
 
 
 # ------------------------------------------------------------------------ compiled kernels
-
-
-class compiled:  # noqa: N801 - used as a decorator
-    """``function`` compiled by numba at its first call (cached on disk when writable).
-
-    Compiling lazily keeps numba out of imports that never walk trees (``hoflon --help``, the
-    portfolio with an XGBoost critic).
-    """
-
-    def __init__(self, function: Any) -> None:
-        self.function = function
-        self.compiled: Any = None
-
-    def __call__(self, *args: Any) -> Any:
-        if self.compiled is None:
-            import numba
-
-            self.compiled = numba.njit(cache=True, nogil=True)(self.function)
-        return self.compiled(*args)
 
 
 @compiled

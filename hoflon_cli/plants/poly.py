@@ -480,7 +480,55 @@ def _extrapolation_step(
 def _integrate_extrapolation(
     xs: np.ndarray, u_phys: np.ndarray, duration: float, p: PolyParams
 ) -> np.ndarray:
-    """Integrate n scaled states (n, 5) over ``duration`` seconds with per-episode step control."""
+    """Integrate n scaled states (n, 5) over ``duration`` seconds with per-episode step control.
+
+    The compiled kernel (:mod:`hoflon_cli.plants.poly_kernel`): the same states as
+    :func:`_integrate_extrapolation_numpy`, bit for bit, in a fraction of the time.
+    """
+    from hoflon_cli.plants import poly_kernel
+
+    order = int(p.order)
+    if order < 2:
+        raise PlantError(f"poly extrapolation order must be at least 2 (got {order})")
+    xs = np.ascontiguousarray(xs, dtype=np.float64)
+    u_phys = np.asarray(u_phys, dtype=np.float64)
+    rho_cp_v = p.density * p.heat_capacity * p.volume
+    derived = {
+        "feed_m": p.monomer_feed / (3600.0 * p.volume) / 100.0,
+        "flow_denominator": p.density * 3600.0,
+        "initiator_denominator": 3600.0 * p.volume,
+        "ua_term": p.ua / rho_cp_v,
+        "heat": p.heat_of_reaction / (p.mw_monomer * p.density * p.heat_capacity),
+    }
+    constants = np.array(
+        [derived[name] if name in derived else getattr(p, name) for name in poly_kernel.CONSTANTS],
+        dtype=np.float64,
+    )
+    out = np.empty_like(xs)
+    status = poly_kernel.integrate_rows(
+        xs,
+        np.ascontiguousarray(u_phys[:, 0]),
+        np.ascontiguousarray(u_phys[:, 1]),
+        constants,
+        np.asarray(p.atol, dtype=np.float64),
+        float(p.rtol),
+        order,
+        float(p.first_step),
+        float(duration),
+        out,
+    )
+    if status == poly_kernel.UNDERFLOW:
+        raise PlantError("poly extrapolation integrator failed: step size underflow")
+    if status != poly_kernel.OK:  # pragma: no cover - defensive
+        raise PlantError("poly extrapolation integrator did not finish an interval")
+    return out
+
+
+def _integrate_extrapolation_numpy(
+    xs: np.ndarray, u_phys: np.ndarray, duration: float, p: PolyParams
+) -> np.ndarray:
+    """The integrator in NumPy, vectorised over episodes: the reference of the compiled one
+    (tests, ``benchmarks/bench_plant_step.py``)."""
     n = xs.shape[0]
     x_all = [np.array(xs[:, c], dtype=float, copy=True) for c in range(5)]  # never a view
     t = np.zeros(n)
