@@ -8,7 +8,11 @@ and the fast solver on those N alone, so the mean rewards on identical seeds can
 (the portfolio takes seconds per step: keep N small). ``--compare-backends N`` runs the first N
 episodes with each critic backend (``[control] critic_backend``: "compiled", the reduced trees,
 and "xgboost", today's path) and reports whether the rewards and every action are identical
-(``actions_sha256`` hashes all actions taken), with both wall times.
+(``actions_sha256`` hashes all actions taken), with both wall times. ``--compare-reference N``
+runs the first N episodes twice more: on the shipped path, and on the reference path every part
+of which has a faster replacement now (the critic through XGBoost's own calls and, on the CSTR,
+the NumPy integrator ``extrapolation-numpy``), with the ratio of the wall times and whether the
+actions are identical.
 
 Usage::
 
@@ -60,7 +64,15 @@ def _summary(rollout: Any, wall: float, actions: Any = ()) -> dict[str, Any]:
     }
 
 
-def run(plant: str, config: Any, critic: Any, aae: Any, episodes: int, jobs: int) -> dict:
+def run(
+    plant: str,
+    config: Any,
+    critic: Any,
+    aae: Any,
+    episodes: int,
+    jobs: int,
+    plant_params: dict[str, Any] | None = None,
+) -> dict:
     """Time ``episodes`` HOFLON evaluation episodes (seed 0) with ``config``."""
     from hoflon_cli.control.controller import HoflonController
     from hoflon_cli.evaluate.closed_loop import evaluate
@@ -69,7 +81,7 @@ def run(plant: str, config: Any, critic: Any, aae: Any, episodes: int, jobs: int
     definition = get_plant(plant)
     controller = HoflonController(definition, critic, aae, config)
     started = time.perf_counter()
-    rollout = evaluate(definition, controller, episodes, 0, jobs=jobs)
+    rollout = evaluate(definition, controller, episodes, 0, jobs=jobs, plant_params=plant_params)
     return _summary(rollout, time.perf_counter() - started, definition.spec.action_names)
 
 
@@ -96,6 +108,13 @@ def main() -> None:
         default=0,
         metavar="N",
         help="also run the first N episodes with each critic backend (compiled, xgboost)",
+    )
+    parser.add_argument(
+        "--compare-reference",
+        type=int,
+        default=0,
+        metavar="N",
+        help="also run the first N episodes on the shipped and on the reference path",
     )
     args = parser.parse_args()
     out = []
@@ -136,6 +155,23 @@ def main() -> None:
                 "identical_actions": fast["actions_sha256"] == slow["actions_sha256"],
                 "wall_ratio": slow["wall_seconds"] / fast["wall_seconds"],
                 "solve_p50_ratio": slow["solve_ms_p50"] / fast["solve_ms_p50"],
+            }
+        if args.compare_reference:
+            n = args.compare_reference
+            params = {"integrator": "extrapolation-numpy"} if plant == "poly" else None
+            shipped = run(plant, config, critic, aae, n, args.jobs)
+            reference = run(
+                plant, replace(config, critic_backend="xgboost"), critic, aae, n, args.jobs, params
+            )
+            result["reference"] = {
+                "episodes": n,
+                "shipped": shipped,
+                "reference": reference,
+                "reference_plant_params": params,
+                "identical_rewards": shipped["reward_per_episode"]
+                == reference["reward_per_episode"],
+                "identical_actions": shipped["actions_sha256"] == reference["actions_sha256"],
+                "wall_ratio": reference["wall_seconds"] / shipped["wall_seconds"],
             }
         result["load_average_after"] = list(os.getloadavg())
         out.append(result)

@@ -14,6 +14,8 @@ trees, "compiled", and XGBoost's own predictions, "xgboost") on every state in t
 ``batched`` is the config's backend, ``batched_<other>`` the other, and ``backends`` says on how
 many states they chose identical actions and how their objectives compare.
 ``--portfolio-states N`` solves only the first N states with the portfolio (seconds each).
+``--profile-top K`` profiles the single-state solves once more (cProfile) and adds the K
+functions with the most own time, in ms per state, under ``profile``.
 
 Single-state solves run the critic on ``--threads`` threads (default 1: fastest for one-row
 and few-hundred-row calls, above all on a busy machine); the lockstep batch uses all cores.
@@ -104,6 +106,36 @@ def _percentiles(values: list[float]) -> dict[str, float]:
     }
 
 
+def _profile(work: Any, n_states: int, top: int) -> dict[str, Any]:
+    """cProfile of ``work()``: the ``top`` functions by own time, in ms per state.
+
+    Profiling slows small Python calls more than compiled ones, so the shares are a guide to
+    where the time goes; the timings above are measured without it.
+    """
+    import cProfile
+    import pstats
+
+    profiler = cProfile.Profile()
+    profiler.enable()
+    work()
+    profiler.disable()
+    stats = pstats.Stats(profiler).stats  # type: ignore[attr-defined]
+    total = sum(entry[2] for entry in stats.values())
+    rows = sorted(stats.items(), key=lambda item: -item[1][2])[:top]
+    return {
+        "profiled_ms_per_state": 1e3 * total / n_states,
+        "top_own_time": [
+            {
+                "function": f"{Path(file).name}:{line}({name})",
+                "calls_per_state": entry[1] / n_states,
+                "own_ms_per_state": 1e3 * entry[2] / n_states,
+                "cumulative_ms_per_state": 1e3 * entry[3] / n_states,
+            }
+            for (file, line, name), entry in rows
+        ],
+    }
+
+
 def bench(
     plant: str,
     config: Any,
@@ -114,6 +146,7 @@ def bench(
     threads: int = 1,
     save: Path | None = None,
     portfolio_states: int | None = None,
+    profile_top: int = 0,
 ) -> dict:
     """Latency and objective of both solvers on ``n_states`` recorded states.
 
@@ -180,6 +213,13 @@ def bench(
             slow_a.append(result.actions[0])
             slow_evals.append(int(result.n_evaluations[0]))
     fast_ms, fast_a, other_a = ms[backend], found[backend], found[other]
+    profile = None
+    if profile_top:  # where one decision's time goes: cProfile over the same solves again
+        profile = _profile(
+            lambda: [batched.solve(problem([i]), states["previous"][[i]]) for i in range(n_states)],
+            n_states,
+            profile_top,
+        )
     every = np.arange(n_states)
     rescored = problem(every).evaluate(np.stack([fast_a, other_a], axis=1)).total
     fast_j, other_j = rescored[:, 0], rescored[:, 1]
@@ -265,6 +305,8 @@ def bench(
         "critic_us_per_row": per_row_us,
         "critic_single_row_ms": single_row_ms,
     }
+    if profile is not None:
+        result["profile"] = profile
     if n_portfolio:
         slow_stats = _percentiles(slow_ms)
         ours = fast_j[:n_portfolio]
@@ -324,6 +366,13 @@ def main() -> None:
         help="solve only the first N states with the portfolio (0: none; default all)",
     )
     parser.add_argument(
+        "--profile-top",
+        type=int,
+        default=0,
+        metavar="K",
+        help="also profile the single-state solves: the K functions with the most own time",
+    )
+    parser.add_argument(
         "--critic-backend",
         choices=["compiled", "xgboost"],
         help="the backend of the 'batched' figures (default the config's; the other is run too)",
@@ -361,6 +410,7 @@ def main() -> None:
                 args.threads,
                 save,
                 args.portfolio_states,
+                args.profile_top,
             )
             result["models"] = source
             result["setting"] = label

@@ -103,8 +103,9 @@ __all__ = [
 STATE_SCALE = np.array([100.0, 100.0, 100.0, 100.0, 350.0])
 """Physical units per scaled unit of [M, I, R, P, T]."""
 
-INTEGRATORS = ("extrapolation", "bdf", "radau")
-"""Selectable interval integrators."""
+INTEGRATORS = ("extrapolation", "extrapolation-numpy", "bdf", "radau")
+"""Selectable interval integrators ("extrapolation-numpy": the default's NumPy reference, the
+same states bit for bit, slower)."""
 
 _OBS = (
     Signal("M", "kg/m3", "monomer concentration", scale=100.0),
@@ -226,7 +227,8 @@ class PolyParams:
     lambda_tc: float = 0.0
     """Move penalty on du_Tc^2 (the authors used 0)."""
     integrator: str = "extrapolation"
-    """Interval integrator: "extrapolation" (fast default), "bdf" (reference) or "radau"."""
+    """Interval integrator: "extrapolation" (fast default, compiled), "extrapolation-numpy" (its
+    NumPy reference), "bdf" (the authors' reference) or "radau"."""
     ivp_rtol: float = 1e-6
     """rtol of the solve_ivp integrators ("bdf", "radau")."""
     ivp_atol: float = 1e-8
@@ -603,6 +605,8 @@ def integrate_interval(
     method = params.integrator.lower()
     if method == "extrapolation":
         return _integrate_extrapolation(xs, u_phys, duration, params)
+    if method == "extrapolation-numpy":
+        return _integrate_extrapolation_numpy(xs, u_phys, duration, params)
     if method in ("bdf", "radau"):
         return _integrate_ivp(xs, u_phys, duration, params, "BDF" if method == "bdf" else "Radau")
     raise PlantError(

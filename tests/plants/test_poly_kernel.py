@@ -52,6 +52,17 @@ def test_perturbed_parameters_and_settings_are_bit_identical(changes):
     _assert_identical_trajectories(dataclasses.replace(PolyParams(), **changes), 8, 25, seed=4)
 
 
+def test_the_numpy_reference_is_a_selectable_integrator():
+    p = PolyParams()
+    reference = dataclasses.replace(p, integrator="extrapolation-numpy")
+    x = np.tile(poly_mod.initial_state(p), (4, 1))
+    actions = np.random.default_rng(6).uniform(0.0, 1.0, (4, 2))
+    for _ in range(5):
+        compiled = poly_mod.integrate_interval(x, actions, p)
+        assert _same_bits(compiled, poly_mod.integrate_interval(x, actions, reference))
+        x = compiled
+
+
 def test_an_episode_does_not_depend_on_its_batch():
     p = PolyParams()
     rng = np.random.default_rng(5)
