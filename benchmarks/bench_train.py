@@ -17,8 +17,9 @@ models are also compared with the v1 artifacts of a store trained on the same da
 ``make reproduce`` store of the previous code).
 
 ``--candidate MODEL:KEY=VALUE[,KEY=VALUE]`` (repeatable) also trains a configuration that changes
-the model (e.g. ``iql:q.max_bin=128,v.max_bin=128``), with its time and quality; such a change
-is a configuration choice, not a default.
+the model (e.g. ``iql:q.max_bin=128,v.max_bin=128``), with its time and quality, its speed-up
+over the current path and whether its saved files equal the current path's (``iql:n_jobs=2``:
+does a second thread change the model?).
 
 Usage:
     .venv/bin/python benchmarks/bench_train.py --plant poly --n-runs 100
@@ -206,9 +207,16 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             )
         for settings in candidates.get(kind, []):
             changed = _override(config, settings)
-            _, metrics, timing = _timed(lambda t=train, c=changed: t(frame, spec, c, args.seed))
+            model, metrics, timing = _timed(lambda t=train, c=changed: t(frame, spec, c, args.seed))
+            same = _files(model, work / f"{kind}-candidate-{len(entry.get('candidates', []))}")
             entry.setdefault("candidates", []).append(
-                {"settings": settings, **timing, **_headline(kind, metrics)}
+                {
+                    "settings": settings,
+                    **timing,
+                    **_headline(kind, metrics),
+                    "speedup_over_current": entry["current"]["seconds"] / timing["seconds"],
+                    "identical_files_to_current": same == current_files,
+                }
             )
             print(f"{kind} {settings}: {entry['candidates'][-1]}", file=sys.stderr, flush=True)
         result[kind] = entry
