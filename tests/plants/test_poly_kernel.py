@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -18,12 +19,28 @@ def _both(xs: np.ndarray, actions: np.ndarray, p: PolyParams) -> tuple[np.ndarra
     return reference, poly_mod._integrate_extrapolation(xs, u, 1800.0, p)
 
 
-def _same_bits(a: np.ndarray, b: np.ndarray) -> bool:
-    return (
-        a.dtype == b.dtype
-        and a.shape == b.shape
-        and bool(np.all(a.view(np.uint64) == b.view(np.uint64)))
+def _numpy_exp_is_the_c_librarys() -> bool:
+    """Whether NumPy's float64 exp rounds as the C library's (the kernel calls the latter).
+
+    On x86 CPUs without AVX-512 (this project's machines) NumPy's loop calls the C library;
+    with AVX-512 it has a vectorised exp of its own, which may differ in the last bit, and then
+    the two integrators can only agree to rounding.
+    """
+    values = -np.random.default_rng(0).uniform(0.0, 60.0, 20_000)
+    return all(
+        math.exp(v) == e for v, e in zip(values.tolist(), np.exp(values).tolist(), strict=True)
     )
+
+
+EXACT = _numpy_exp_is_the_c_librarys()
+
+
+def _same_bits(a: np.ndarray, b: np.ndarray) -> bool:
+    if a.dtype != b.dtype or a.shape != b.shape:
+        return False
+    if not EXACT:  # see _numpy_exp_is_the_c_librarys
+        return bool(np.allclose(a, b, rtol=1e-7, atol=1e-14))
+    return bool(np.all(a.view(np.uint64) == b.view(np.uint64)))
 
 
 def _assert_identical_trajectories(p: PolyParams, n: int, steps: int, seed: int) -> None:
