@@ -630,8 +630,13 @@ class PolyCSTR(Plant):
         )
     )
     group_fields = {g.name: (g.name,) for g in parameter_groups}
-    sensor_spans = (6.0, 0.1, 1e-4, 1.5, 100.0 / 350.0)
-    """Instrument ranges: M 0–600, I 0–10 kg/m3, R 0–0.01 mol/m3, P 0–150 kg/m3, T 300–400 K."""
+    sensor_spans = (6.0, 0.15, 5e-8, 1.5, 100.0 / 350.0)
+    """Instrument ranges: M 0–600, I 0–15 kg/m3, R 0–5e-6 mol/m3, P 0–150 kg/m3, T 300–400 K.
+
+    Each is of its signal's own size (the logs reach I 11.8 kg/m3, R 2.5e-6 mol/m3), so that a
+    sensor bias of a few percent of span (``hoflon stress``) is a plausible instrument error.
+    The earlier R range of 0–0.01 mol/m3 made a 2 % bias 80 times the largest radical
+    concentration in the logs."""
     safety = SafetyLimits(ceilings={"T": 360.0})
     """The reactor temperature ceiling, just above the logs' highest 359.75 K."""
 

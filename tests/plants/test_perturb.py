@@ -231,3 +231,20 @@ def test_with_an_action_delay_the_first_delayed_move_is_not_a_violation() -> Non
     )
     assert flags.tolist() == [[False] * 4, [False, False, False, True]]
     assert paper.safety.violations(paper.spec, np.zeros((2, 4, 3)), act)[:, 2].all()
+
+
+def test_cstr_instrument_ranges_fit_the_signals_they_measure() -> None:
+    """A bias of a few percent of span is a plausible instrument error only if the span is of
+    the signal's own size: each zero-based range covers the logged maximum and is at most ten
+    times it, and the logged temperatures lie inside 300–400 K."""
+    from hoflon_cli.data.generate import generate_dataset
+
+    frame = generate_dataset("poly", 4, 0).frame
+    plant = POLY.make_simulator()
+    spans = dict(zip(plant.spec.observation_names, plant.sensor_spans, strict=True))
+    for name in ("M", "I", "R", "P"):
+        top = float(frame[name].max())
+        assert top <= spans[name] <= 10.0 * top, name
+    temperature = frame["T"].to_numpy() * 350.0
+    assert 300.0 <= temperature.min() and temperature.max() <= 400.0
+    assert spans["T"] == pytest.approx(100.0 / 350.0)
