@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -35,7 +36,11 @@ def _states(n: int, steps: int, seed: int) -> list[tuple[np.ndarray, np.ndarray]
     return pairs
 
 
-def _median_ms(function, pairs, p) -> tuple[float, list[np.ndarray]]:
+def _median_ms(
+    function: Callable[..., np.ndarray],
+    pairs: list[tuple[np.ndarray, np.ndarray]],
+    p: poly_mod.PolyParams,
+) -> tuple[float, list[np.ndarray]]:
     times, outs = [], []
     for x, u in pairs:
         start = time.perf_counter()
