@@ -19,7 +19,9 @@ Description:
     Each 1800 s interval is integrated with the actions held (zero-order hold) on the scaled
     state. ``integrator="bdf"`` is the reference (``solve_ivp`` BDF, rtol 1e-6, atol 1e-8);
     the default ``"extrapolation"`` is a linearly implicit Euler extrapolation method (analytic
-    Jacobian, per-episode adaptive step) vectorised over episodes, far faster and tighter.
+    Jacobian, per-episode adaptive step), compiled (``poly_kernel``), far faster and tighter;
+    ``"extrapolation-numpy"`` is the same method in NumPy, vectorised over episodes, its
+    bit-for-bit reference.
 
 Action Space:
     ``Box(0, 1, (2,))``.
@@ -358,7 +360,8 @@ def initial_state(params: PolyParams) -> np.ndarray:
 # Extrapolation integrator: linearly implicit Euler + Aitken-Neville extrapolation (harmonic
 # step numbers 1, 2, ..., K), Jacobian at the start of each step, per-episode step control.
 # State in structure-of-arrays form (5, n): every operation is elementwise over episodes, so
-# an episode's result does not depend on which other episodes share the batch.
+# an episode's result does not depend on which other episodes share the batch. This NumPy form
+# is the reference; the default runs the same arithmetic compiled (``poly_kernel``).
 # ---------------------------------------------------------------------------------------------
 class _System:
     """The scaled ODE of n episodes with fixed physical inputs; arrays (5, n) / (n,)."""
