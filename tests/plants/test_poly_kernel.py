@@ -35,12 +35,19 @@ def _numpy_exp_is_the_c_librarys() -> bool:
 EXACT = _numpy_exp_is_the_c_librarys()
 
 
+def _bitwise(a: np.ndarray, b: np.ndarray) -> bool:
+    return (
+        a.dtype == b.dtype
+        and a.shape == b.shape
+        and bool(np.all(a.view(np.uint64) == b.view(np.uint64)))
+    )
+
+
 def _same_bits(a: np.ndarray, b: np.ndarray) -> bool:
-    if a.dtype != b.dtype or a.shape != b.shape:
-        return False
+    """The compiled states against the NumPy loop's: bit for bit (see EXACT)."""
     if not EXACT:  # see _numpy_exp_is_the_c_librarys
-        return bool(np.allclose(a, b, rtol=1e-7, atol=1e-14))
-    return bool(np.all(a.view(np.uint64) == b.view(np.uint64)))
+        return a.shape == b.shape and bool(np.allclose(a, b, rtol=1e-7, atol=1e-14))
+    return _bitwise(a, b)
 
 
 def _assert_identical_trajectories(p: PolyParams, n: int, steps: int, seed: int) -> None:
@@ -90,7 +97,7 @@ def test_an_episode_does_not_depend_on_its_batch():
     batch = poly_mod.integrate_interval(x, actions, p)
     for i in range(6):
         alone = poly_mod.integrate_interval(x[i : i + 1], actions[i : i + 1], p)
-        assert _same_bits(alone[0], batch[i])
+        assert _bitwise(alone[0], batch[i])  # the kernel runs row by row: exact on any CPU
 
 
 def test_a_non_finite_state_fails_as_the_numpy_loop_does():
