@@ -38,7 +38,6 @@ __all__ = [
     "Forest",
     "read_forest",
     "parse_ubjson",
-    "compiled",
     "predict_kernel",
     "LEAF",
     "DEFAULT_LEFT",

@@ -72,6 +72,7 @@ from typing import Any
 import numpy as np
 
 from hoflon_cli.errors import PlantError
+from hoflon_cli.plants import poly_kernel
 from hoflon_cli.plants.base import Plant, PlantSpec, SafetyLimits, Signal, params_from_dict
 from hoflon_cli.plants.definition import (
     AuthorsLayout,
@@ -363,19 +364,31 @@ def initial_state(params: PolyParams) -> np.ndarray:
 # an episode's result does not depend on which other episodes share the batch. This NumPy form
 # is the reference; the default runs the same arithmetic compiled (``poly_kernel``).
 # ---------------------------------------------------------------------------------------------
+def _episode_constants(p: PolyParams) -> dict[str, float]:
+    """The scaled ODE's constants that no episode's inputs change (``_System`` and the kernel)."""
+    rho_cp_v = p.density * p.heat_capacity * p.volume
+    return {
+        "feed_m": p.monomer_feed / (3600.0 * p.volume) / 100.0,
+        "flow_denominator": p.density * 3600.0,
+        "initiator_denominator": 3600.0 * p.volume,
+        "ua_term": p.ua / rho_cp_v,
+        "heat": p.heat_of_reaction / (p.mw_monomer * p.density * p.heat_capacity),
+    }
+
+
 class _System:
     """The scaled ODE of n episodes with fixed physical inputs; arrays (5, n) / (n,)."""
 
     def __init__(self, u_phys: np.ndarray, p: PolyParams) -> None:
         self.p = p
+        k = _episode_constants(p)
         self.f_i = np.ascontiguousarray(u_phys[:, 0])
         self.t_c = np.ascontiguousarray(u_phys[:, 1])
-        self.dil = (self.f_i + p.monomer_feed + p.solvent_feed) / (p.density * 3600.0) / p.volume
-        self.feed_m = p.monomer_feed / (3600.0 * p.volume) / 100.0
-        self.feed_i = self.f_i / (3600.0 * p.volume) / 100.0
-        self.rho_cp_v = p.density * p.heat_capacity * p.volume
-        self.ua_term = p.ua / self.rho_cp_v
-        self.heat = p.heat_of_reaction / (p.mw_monomer * p.density * p.heat_capacity)
+        self.dil = (self.f_i + p.monomer_feed + p.solvent_feed) / k["flow_denominator"] / p.volume
+        self.feed_m = k["feed_m"]
+        self.feed_i = self.f_i / k["initiator_denominator"] / 100.0
+        self.ua_term = k["ua_term"]
+        self.heat = k["heat"]
 
     def rates(self, t_scaled: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         return _rates(t_scaled * 350.0, self.p)
@@ -490,21 +503,12 @@ def _integrate_extrapolation(
     The compiled kernel (:mod:`hoflon_cli.plants.poly_kernel`): the same states as
     :func:`_integrate_extrapolation_numpy`, bit for bit, in a fraction of the time.
     """
-    from hoflon_cli.plants import poly_kernel
-
     order = int(p.order)
     if order < 2:
         raise PlantError(f"poly extrapolation order must be at least 2 (got {order})")
     xs = np.ascontiguousarray(xs, dtype=np.float64)
     u_phys = np.asarray(u_phys, dtype=np.float64)
-    rho_cp_v = p.density * p.heat_capacity * p.volume
-    derived = {
-        "feed_m": p.monomer_feed / (3600.0 * p.volume) / 100.0,
-        "flow_denominator": p.density * 3600.0,
-        "initiator_denominator": 3600.0 * p.volume,
-        "ua_term": p.ua / rho_cp_v,
-        "heat": p.heat_of_reaction / (p.mw_monomer * p.density * p.heat_capacity),
-    }
+    derived = _episode_constants(p)
     constants = np.array(
         [derived[name] if name in derived else getattr(p, name) for name in poly_kernel.CONSTANTS],
         dtype=np.float64,

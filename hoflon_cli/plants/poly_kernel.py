@@ -9,8 +9,8 @@ its states equal the NumPy loop's bit for bit (``tests/plants/test_poly_kernel.p
 loop pays its Python overhead for every sub-step whatever the batch size: for the oracle's
 handful of candidate plans that is ≈ 32 ms an interval, where this kernel takes well under one.
 
-The constants of the episode-independent part of ``_System`` are computed by the caller in
-Python, exactly as ``_System`` computes them, and handed over in one array (:data:`CONSTANTS`).
+The episode-independent constants are computed once in Python by the same function ``_System``
+uses (``poly._episode_constants``) and handed over in one array (:data:`CONSTANTS`).
 """
 
 from __future__ import annotations
